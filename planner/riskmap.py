@@ -1,0 +1,126 @@
+"""Risk maps: 8-bit greyscale PNGs with the paper's six risk levels, plus an optional sidecar.
+
+Grey values other than the six levels are rejected, not snapped: a map that has been resampled
+or saved lossily would otherwise be silently re-classified (an Avoid edge becoming Dangerous).
+The sidecar `NAME.toml` beside `NAME.png` may set `mm_per_px` (default 1.0), `level_names`
+(six strings) and `provenance` (free text); any other key is an error.
+"""
+
+import hashlib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from planner.errors import InputError
+from planner.frame import Grid
+from planner.io import atomic_write_bytes
+
+LEVELS = (0, 51, 102, 153, 204, 255)
+LEVEL_NAMES = ("Accessible", "Common", "Careful", "Warning", "Dangerous", "Avoid")
+AVOID = 255
+_SIDECAR_KEYS = {"mm_per_px", "level_names", "provenance"}
+
+
+@dataclass(frozen=True)
+class RiskMap:
+    """A risk map in the world frame of `planner.frame` (levels stored in PNG row order)."""
+
+    levels: np.ndarray
+    mm_per_px: float = 1.0
+    level_names: tuple[str, ...] = LEVEL_NAMES
+    provenance: str = ""
+    path: Path | None = field(default=None, compare=False)
+
+    @property
+    def grid(self) -> Grid:
+        return Grid(self.levels.shape, self.mm_per_px)
+
+    @property
+    def avoid(self) -> np.ndarray:
+        """Boolean mask of Avoid pixels (PNG order)."""
+        return self.levels == AVOID
+
+    @property
+    def risk(self) -> np.ndarray:
+        """Per-pixel risk r = level / 255 in [0, 1] (PNG order)."""
+        return self.levels / 255.0
+
+    def sha256(self) -> str:
+        """Hash of the PNG file the map came from (of the level bytes for an in-memory map)."""
+        data = self.path.read_bytes() if self.path else self.levels.tobytes()
+        return hashlib.sha256(data).hexdigest()
+
+
+def check_levels(levels: np.ndarray, where: str) -> None:
+    """Raise InputError unless `levels` is a 2-D uint8 array holding only the six levels."""
+    if levels.ndim != 2:
+        raise InputError(f"{where}: risk maps are 8-bit greyscale, this image has {levels.shape[2]} channels")
+    if levels.dtype != np.uint8:
+        raise InputError(f"{where}: risk maps are 8-bit greyscale, this image is {levels.dtype}")
+    bad = ~np.isin(levels, LEVELS)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise InputError(
+            f"{where}: {int(bad.sum())} pixels are not one of the levels {LEVELS}, "
+            f"e.g. value {int(levels[r, c])} at row {r}, column {c}"
+        )
+
+
+def load_riskmap(png_path) -> RiskMap:
+    """Read a risk map PNG and its optional TOML sidecar; raise InputError on any problem."""
+    png_path = Path(png_path)
+    if not png_path.is_file():
+        raise InputError(f"risk map not found: {png_path}")
+    levels = cv2.imread(str(png_path), cv2.IMREAD_UNCHANGED)
+    if levels is None:
+        raise InputError(f"{png_path}: not a readable image file")
+    check_levels(levels, str(png_path))
+    return RiskMap(levels=levels, path=png_path, **_read_sidecar(png_path.with_suffix(".toml")))
+
+
+def _read_sidecar(toml_path: Path) -> dict:
+    if not toml_path.is_file():
+        return {}
+    try:
+        meta = tomllib.loads(toml_path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{toml_path}: malformed TOML: {exc}") from None
+    unknown = set(meta) - _SIDECAR_KEYS
+    if unknown:
+        raise InputError(f"{toml_path}: unknown keys {sorted(unknown)}; allowed: {sorted(_SIDECAR_KEYS)}")
+    out = {}
+    if "mm_per_px" in meta:
+        mm = meta["mm_per_px"]
+        if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not np.isfinite(mm) or mm <= 0:
+            raise InputError(f"{toml_path}: mm_per_px must be a positive number, got {mm!r}")
+        out["mm_per_px"] = float(mm)
+    if "level_names" in meta:
+        names = meta["level_names"]
+        if not (isinstance(names, list) and len(names) == 6 and all(isinstance(n, str) for n in names)):
+            raise InputError(f"{toml_path}: level_names must be a list of six strings")
+        out["level_names"] = tuple(names)
+    if "provenance" in meta:
+        out["provenance"] = str(meta["provenance"])
+    return out
+
+
+def save_riskmap(riskmap: RiskMap, png_path, provenance: str = "") -> None:
+    """Write the PNG and its sidecar atomically (each via a temporary file and rename)."""
+    check_levels(riskmap.levels, "risk map")
+    ok, buf = cv2.imencode(".png", riskmap.levels, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    if not ok:
+        raise InputError(f"{png_path}: could not encode PNG")
+    png_path = Path(png_path)
+    lines = [f"mm_per_px = {riskmap.mm_per_px!r}"]
+    text = provenance or riskmap.provenance
+    if text:
+        lines.append("provenance = " + _toml_string(text))
+    atomic_write_bytes(png_path.with_suffix(".toml"), ("\n".join(lines) + "\n").encode())
+    atomic_write_bytes(png_path, buf.tobytes())
+
+
+def _toml_string(text: str) -> str:
+    return '"""\n' + text.replace("\\", "\\\\").replace('"""', '\\"""') + '"""'

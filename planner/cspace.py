@@ -1,0 +1,70 @@
+"""Configuration space and the clearance (distance-to-Avoid) field.
+
+Distance convention: the distance of a world point to Avoid is the Euclidean distance to the
+*centre* of the nearest Avoid pixel. It is exact at pixel centres (scipy's exact EDT) and
+bilinearly interpolated between them, which is exact along a straight Avoid edge and, near an
+isolated Avoid pixel at distance d, errs by at most h²/(8 (d - 0.71 h)) (h = mm_per_px): 0.03 mm
+at d = 4 mm, h = 1 mm.
+A point is safe when that distance is at least the required clearance D_c. The configuration
+space is Avoid dilated by D_c: exactly the pixels whose centre is closer than D_c to an Avoid
+centre (an OpenCV dilation with a disk; tests check it against the EDT threshold).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from planner.frame import Grid
+from planner.riskmap import RiskMap
+
+
+@dataclass(frozen=True)
+class ClearanceField:
+    """Distance to Avoid at every pixel centre [mm] and the configuration space (PNG order)."""
+
+    grid: Grid
+    distance_mm: np.ndarray  # >= 0, 0 on Avoid pixels
+    depth_mm: np.ndarray  # inside Avoid: distance to the nearest free pixel centre; 0 outside
+    cspace: np.ndarray  # bool, True = closer than D_c to Avoid
+    clearance_mm: float  # D_c
+
+    def distance_at(self, x, y) -> np.ndarray:
+        """Distance to the nearest Avoid pixel centre at world points (x, y) [mm]."""
+        return self.grid.sample_bilinear(self.distance_mm, x, y)
+
+    def signed_distance_at(self, x, y) -> np.ndarray:
+        """Distance to Avoid outside it, minus the penetration depth inside it [mm]."""
+        return self.grid.sample_bilinear(self.distance_mm - self.depth_mm, x, y)
+
+
+def disk_kernel(radius_px: float) -> np.ndarray:
+    """uint8 disk of pixels whose centre is strictly closer than `radius_px` to the middle one."""
+    r = int(np.ceil(radius_px))
+    i, j = np.mgrid[-r : r + 1, -r : r + 1]
+    return ((i * i + j * j) < radius_px * radius_px).astype(np.uint8)
+
+
+def configuration_space(avoid: np.ndarray, clearance_mm: float, mm_per_px: float) -> np.ndarray:
+    """Avoid dilated by D_c = `clearance_mm` with a disk (OpenCV); bool, PNG order."""
+    kernel = disk_kernel(clearance_mm / mm_per_px)
+    dilated = cv2.dilate(avoid.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return dilated.astype(bool)
+
+
+def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceField:
+    """Distance field and configuration space of `riskmap` for required clearance D_c [mm].
+
+    A map with no Avoid pixel gets a distance larger than its diagonal everywhere.
+    """
+    grid = riskmap.grid
+    avoid = riskmap.avoid
+    if avoid.any():
+        distance = distance_transform_edt(~avoid, sampling=grid.mm_per_px)
+        depth = distance_transform_edt(avoid, sampling=grid.mm_per_px) if (~avoid).any() else np.zeros(avoid.shape)
+    else:
+        distance = np.full(avoid.shape, 2.0 * np.hypot(grid.width_mm, grid.height_mm))
+        depth = np.zeros(avoid.shape)
+    cspace = configuration_space(avoid, clearance_mm, grid.mm_per_px)
+    return ClearanceField(grid, distance, depth, cspace, float(clearance_mm))

@@ -1,0 +1,141 @@
+"""Paths whose curvature is a polynomial in arc length (paper eq. 1 and 5).
+
+    kappa(s) = sum_i coeffs[i] s^i        (power basis, s in mm, coeffs[i] in 1/mm^(i+1))
+    theta(s) = theta0 + sum_i coeffs[i] s^(i+1) / (i+1)       (exact)
+    x(s) = x0 + int_0^s cos theta,  y(s) = y0 + int_0^s sin theta   (Gauss-Legendre)
+
+Poses are in the world frame of `planner.frame`: (x, y) mm, theta rad. Batched functions take
+arrays with a leading batch axis B.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+_NODES = 24  # Gauss-Legendre nodes on [0, S]: ~1e-13 mm on the paper's fan, checked against DOP853 in tests
+_t, _w = np.polynomial.legendre.leggauss(_NODES)
+GL_U = (_t + 1) / 2  # nodes on [0, 1]
+GL_W = _w / 2  # weights on [0, 1]
+
+
+def theta_coeffs(theta0, coeffs):
+    """Power-basis coefficients of theta(s): [theta0, c0, c1/2, c2/3, ...] (batched)."""
+    coeffs = np.asarray(coeffs, float)
+    k = np.arange(1, coeffs.shape[-1] + 1)
+    return np.concatenate([np.asarray(theta0, float)[..., None], coeffs / k], axis=-1)
+
+
+@lru_cache(maxsize=16)
+def _node_powers(n1: int) -> tuple[np.ndarray, np.ndarray]:
+    """u_i^j at the Gauss-Legendre nodes, j = 1 .. n+1, as (n+1, N); and w_i u_i^j, j = 0 .. n+1,
+    as (N, n+2), so that a moment sum_i w_i u_i^j g_i is one matrix product."""
+    u_pow = GL_U[None, :] ** np.arange(n1 + 1)[:, None]
+    return u_pow[1:], (u_pow * GL_W).T
+
+
+def end_state_and_jacobian(start, coeffs, length):
+    """End state (x, y, theta, kappa)(S) and its Jacobian w.r.t. p = [coeffs[1:], S].
+
+    start: (B, 3) poses (x0, y0, theta0); coeffs: (B, n+1), coeffs[:, 0] = kappa0 is held fixed;
+    length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1). Integrals use the substitution
+    s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i u_i^m g(S u_i).
+    """
+    S = length
+    B, n1 = coeffs.shape  # n + 1 coefficients
+    k = np.arange(n1)
+    S_pow = S[:, None] ** np.arange(n1 + 2)  # S^0 .. S^(n+2)
+    u_pow, w_u_pow = _node_powers(n1)
+    m = coeffs * S_pow[:, 1 : n1 + 1] / (k + 1)  # theta(S u) - theta0 = sum_k m_k u^(k+1)
+    theta_nodes = start[:, 2:3] + m @ u_pow
+    mom_c = np.cos(theta_nodes) @ w_u_pow  # sum_i w_i u_i^j cos theta_i, j = 0 .. n+1
+    mom_s = np.sin(theta_nodes) @ w_u_pow
+    end = np.empty((B, 4))
+    end[:, 0] = start[:, 0] + S * mom_c[:, 0]
+    end[:, 1] = start[:, 1] + S * mom_s[:, 0]
+    end[:, 2] = start[:, 2] + m.sum(axis=1)
+    end[:, 3] = (coeffs * S_pow[:, :n1]).sum(axis=1)
+
+    J = np.empty((B, 4, n1))
+    kk = k[1:]  # free coefficients c_1 .. c_n
+    # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds
+    scale = S_pow[:, kk + 2] / (kk + 1)
+    J[:, 0, :-1] = -scale * mom_s[:, kk + 1]
+    J[:, 1, :-1] = scale * mom_c[:, kk + 1]
+    J[:, 2, :-1] = S_pow[:, kk + 1] / (kk + 1)
+    J[:, 3, :-1] = S_pow[:, kk]
+    J[:, 0, -1] = np.cos(end[:, 2])
+    J[:, 1, -1] = np.sin(end[:, 2])
+    J[:, 2, -1] = end[:, 3]
+    J[:, 3, -1] = (coeffs[:, 1:] * kk * S_pow[:, : n1 - 1]).sum(axis=1)
+    return end, J
+
+
+@dataclass(frozen=True)
+class PathSamples:
+    """Samples along a path: s [mm], x, y [mm, world], theta [rad], kappa [1/mm], dkappa_ds [1/mm²]."""
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    kappa: np.ndarray
+    dkappa_ds: np.ndarray
+
+
+@dataclass(frozen=True)
+class CurvaturePath:
+    """One polynomial-curvature path from `start` = (x0, y0, theta0) [mm, mm, rad], world frame."""
+
+    start: tuple[float, float, float]
+    coeffs: np.ndarray  # power basis of kappa(s)
+    length: float  # S [mm]
+
+    @property
+    def order(self) -> int:
+        return len(self.coeffs) - 1
+
+    def kappa(self, s) -> np.ndarray:
+        return np.polynomial.polynomial.polyval(s, self.coeffs)
+
+    def theta(self, s) -> np.ndarray:
+        return np.polynomial.polynomial.polyval(s, theta_coeffs(self.start[2], self.coeffs))
+
+    def end_state(self) -> np.ndarray:
+        """(x, y, theta, kappa) at s = S."""
+        end, _ = end_state_and_jacobian(np.array([self.start], float), np.asarray(self.coeffs, float)[None],
+                                        np.array([self.length], float))
+        return end[0]
+
+    def sample(self, ds: float) -> PathSamples:
+        """Samples at spacing at most `ds` [mm], both ends included; x, y integrated per interval
+        by 8-point Gauss-Legendre, so they are as exact as the end state."""
+        n = max(1, int(np.ceil(self.length / ds)))
+        s = np.linspace(0.0, self.length, n + 1)
+        t, w = np.polynomial.legendre.leggauss(8)
+        h = np.diff(s)
+        nodes = s[:-1, None] + h[:, None] * (t + 1) / 2
+        th = self.theta(nodes)
+        dx = (np.cos(th) @ w) * h / 2
+        dy = (np.sin(th) @ w) * h / 2
+        x = self.start[0] + np.concatenate([[0.0], np.cumsum(dx)])
+        y = self.start[1] + np.concatenate([[0.0], np.cumsum(dy)])
+        dkappa = np.polynomial.polynomial.polyder(self.coeffs)
+        return PathSamples(s, x, y, self.theta(s), self.kappa(s),
+                           np.polynomial.polynomial.polyval(s, dkappa))
+
+    def curvature_bounds(self) -> tuple[float, float]:
+        """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""
+        d1 = np.polynomial.polynomial.polyder(self.coeffs)
+        return (_max_abs_on(self.coeffs, self.length), _max_abs_on(d1, self.length))
+
+
+def _max_abs_on(poly: np.ndarray, length: float) -> float:
+    """max |p(s)| for s in [0, length]: at an end or at a real root of p' inside."""
+    candidates = [0.0, length]
+    deriv = np.polynomial.polynomial.polyder(poly)
+    if len(deriv) and np.any(deriv != 0):
+        roots = np.polynomial.polynomial.polyroots(np.trim_zeros(deriv, "b"))
+        real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
+        candidates.extend(real[(real > 0) & (real < length)])
+    return float(np.max(np.abs(np.polynomial.polynomial.polyval(np.array(candidates), poly))))

@@ -1,0 +1,221 @@
+"""The cubic curvature spiral (paper section III-B1, eq. 1-4, Algorithm 1).
+
+Finds p = [a, b, c, S] so that the path with kappa(s) = kappa0 + a s + b s² + c s³ from the
+start posture ends at the goal posture (x, y, theta, kappa), world frame, mm and rad. Headings
+are matched modulo 2 pi: the path turns by the goal-minus-start heading wrapped to (-pi, pi].
+
+Newton's method on the four end-point equations with the analytic Jacobian (eq. 2-3). The
+update p <- p + mu dp (eq. 4) uses the paper's constant gain when `gain` is given; by default
+mu is chosen by backtracking (Armijo) on a length-scaled residual, with S kept positive. The
+Jacobian's columns are scaled by S^-k before solving, which leaves the Newton step unchanged but
+keeps the 4x4 solve well conditioned for long paths.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.curvature_path import CurvaturePath, end_state_and_jacobian
+
+TOL_MM = 1e-10  # position tolerance [mm]
+TOL_RAD = 1e-11  # heading tolerance [rad]
+TOL_KAPPA = 1e-13  # curvature tolerance [1/mm]
+MAX_ITER = 60
+MAX_LENGTH_FACTOR = 20.0  # a path longer than this many chord lengths has diverged
+
+CONVERGED, MAX_ITERATIONS, COINCIDENT, NOT_FINITE, STALLED, DIVERGED = range(6)
+MESSAGES = {
+    CONVERGED: "converged",
+    MAX_ITERATIONS: "iteration limit reached before the end-point tolerance",
+    COINCIDENT: "start and goal positions coincide",
+    NOT_FINITE: "start or goal has NaN or infinite values",
+    STALLED: "line search failed: no step reduces the end-point error (goal likely unreachable)",
+    DIVERGED: f"path length left (0, {MAX_LENGTH_FACTOR:g} x chord]: goal unreachable for a cubic",
+}
+
+
+@dataclass(frozen=True)
+class SpiralResult:
+    """Outcome of one solve, in the spirit of scipy's OptimizeResult.
+
+    residual = achieved end state minus goal: (dx mm, dy mm, dtheta rad, dkappa 1/mm).
+    """
+
+    success: bool
+    status: int
+    message: str
+    nit: int
+    residual: np.ndarray
+    path: CurvaturePath = field(repr=False)
+
+    @property
+    def coeffs(self) -> np.ndarray:
+        """[kappa0, a, b, c] in the power basis (1/mm, 1/mm², 1/mm³, 1/mm⁴)."""
+        return self.path.coeffs
+
+    @property
+    def length(self) -> float:
+        """S [mm]."""
+        return self.path.length
+
+    def sample(self, ds: float):
+        return self.path.sample(ds)
+
+    def curvature_bounds(self) -> tuple[float, float]:
+        return self.path.curvature_bounds()
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+
+
+def initial_guess(start: np.ndarray, goal: np.ndarray):
+    """Nagy-Kelly length S0 = d (dtheta²/5 + 1) + 2|dtheta|/5, then (a, b, c) from three linear
+    conditions at S0: the heading and curvature conditions exactly, and zero lateral offset from
+    the chord in the small-angle approximation, int_0^S0 (theta(s) - phi) ds = 0 with phi the
+    chord direction. Returns (coeffs (B, 4), S (B,))."""
+    dx, dy = goal[:, 0] - start[:, 0], goal[:, 1] - start[:, 1]
+    d = np.hypot(dx, dy)
+    dtheta = wrap_angle(goal[:, 2] - start[:, 2])
+    S = d * (dtheta**2 / 5 + 1) + 2 * np.abs(dtheta) / 5
+    k0, kT = start[:, 3], goal[:, 3]
+    psi0 = wrap_angle(start[:, 2] - np.arctan2(dy, dx))  # start heading relative to the chord
+    # Rows, divided by S, S², S³ to balance them: kappa(S) - k0; theta(S) - theta0 - k0 S;
+    # int (theta - phi) - psi0 S - k0 S²/2. Unknowns scaled: (a S, b S², c S³).
+    A = np.array([[1, 1, 1], [1 / 2, 1 / 3, 1 / 4], [1 / 6, 1 / 12, 1 / 20]])
+    rhs = np.stack([kT - k0, dtheta / S - k0, -psi0 / S - k0 / 2], axis=0)
+    abc = np.linalg.solve(A, rhs).T / (S[:, None] ** np.arange(1, 4))
+    return np.concatenate([k0[:, None], abc], axis=1), S
+
+
+def _residual(start, goal, coeffs, S):
+    end, J = end_state_and_jacobian(start, coeffs, S)
+    r = end - goal
+    r[:, 2] = wrap_angle(r[:, 2])
+    return r, J
+
+
+def _merit(r, weights):
+    """Squared weighted residual; weights (1, 1, L, L²) make heading and curvature lengths."""
+    return np.einsum("ij,ij->i", r * weights, r * weights)
+
+
+def _converged(r):
+    a = np.abs(r)
+    return (a[:, 0] <= TOL_MM) & (a[:, 1] <= TOL_MM) & (a[:, 2] <= TOL_RAD) & (a[:, 3] <= TOL_KAPPA)
+
+
+def _newton_step(J, r, S):
+    """dp solving J dp = -r, with columns scaled by S^-k (S^-1, S^-2, S^-3, 1) for conditioning."""
+    col = np.ones((len(S), 4))
+    col[:, 0] = 1 / S
+    col[:, 1] = col[:, 0] ** 2
+    col[:, 2] = col[:, 0] ** 3
+    try:
+        dq = np.linalg.solve(J * col[:, None, :], -r[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        dq = (np.linalg.pinv(J * col[:, None, :]) @ -r[..., None])[..., 0]
+    return dq * col
+
+
+def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> list[SpiralResult]:
+    """Solve B cubic spirals at once. starts, goals: (B, 4) postures (x, y, theta, kappa).
+
+    Never raises for a goal it cannot reach: each result says success=False and why. With `gain`
+    (the paper's mu), steps are p <- p + gain dp without line search.
+    """
+    starts = np.atleast_2d(np.asarray(starts, float)).copy()
+    goals = np.atleast_2d(np.asarray(goals, float)).copy()
+    status, chord = _screen(starts, goals)
+    weights = np.column_stack([np.ones_like(chord), np.ones_like(chord), chord, chord**2])
+    state = _NewtonState(*initial_guess(starts, goals), starts, goals, weights)
+    nit = np.zeros(len(starts), int)
+    for _ in range(max_iter):
+        active = status == -1
+        done = active & _converged(state.r)
+        status[done] = CONVERGED
+        active &= ~done
+        if not active.any():
+            break
+        dp = _newton_step(state.J, state.r, state.S) * active[:, None]  # finished problems stay put
+        stalled = state.line_search(dp, active, gain)
+        nit += active
+        status[stalled] = STALLED
+        status[active & ~stalled & (state.S > MAX_LENGTH_FACTOR * chord)] = DIVERGED
+    else:
+        still = status == -1
+        status[still & _converged(state.r)] = CONVERGED
+        status[status == -1] = MAX_ITERATIONS
+    # A stall at a point that already meets the tolerance is convergence, not failure.
+    status[(status == STALLED) & _converged(state.r)] = CONVERGED
+    return _results(status, nit, state)
+
+
+class _NewtonState:
+    """The batch's current iterate (coeffs, S) with its residual r, Jacobian J and merit phi."""
+
+    def __init__(self, coeffs, S, starts, goals, weights):
+        self.starts, self.goals, self.weights = starts, goals, weights
+        self.coeffs, self.S = coeffs, S
+        self.r, self.J = _residual(starts, goals, coeffs, S)
+        self.phi = _merit(self.r, weights)
+
+    def line_search(self, dp, active, gain):
+        """Move active problems by mu dp: backtracking from mu = 1 with Armijo's test on the
+        merit, or the fixed paper gain. Returns the mask of active problems no step improved."""
+        pending = active.copy()
+        mu = np.where(active, 1.0 if gain is None else float(gain), 0.0)
+        for _ in range(1 if gain is not None else 30):
+            c_try = self.coeffs.copy()
+            c_try[:, 1:] += mu[:, None] * dp[:, :3]
+            S_try = self.S + mu * dp[:, 3]
+            positive = S_try > 0.25 * self.S
+            S_try = np.where(positive, S_try, self.S)
+            r_try, J_try = _residual(self.starts, self.goals, c_try, S_try)
+            phi_try = _merit(r_try, self.weights)
+            accept = pending & positive & np.isfinite(phi_try)
+            if gain is None:
+                accept &= phi_try <= (1 - 2e-4 * mu) * self.phi
+            self._take(accept, c_try, S_try, r_try, J_try, phi_try)
+            pending &= ~accept
+            if not pending.any():
+                break
+            mu = np.where(pending, 0.5 * mu, 0.0)
+        return pending
+
+    def _take(self, rows, coeffs, S, r, J, phi):
+        if rows.all():
+            self.coeffs, self.S, self.r, self.J, self.phi = coeffs, S, r, J, phi
+            return
+        self.coeffs[rows], self.S[rows], self.r[rows], self.J[rows], self.phi[rows] = (
+            coeffs[rows], S[rows], r[rows], J[rows], phi[rows])
+
+
+def _screen(starts, goals):
+    """Status -1 (to solve), NOT_FINITE or COINCIDENT per problem, and the chord lengths [mm].
+    Screened-out problems are replaced in place by a harmless one so the batch stays finite."""
+    status = np.full(len(starts), -1)
+    finite = np.isfinite(starts).all(axis=1) & np.isfinite(goals).all(axis=1)
+    status[~finite] = NOT_FINITE
+    chord = np.hypot(goals[:, 0] - starts[:, 0], goals[:, 1] - starts[:, 1])
+    scale = np.maximum(1.0, np.abs(np.where(finite[:, None], starts[:, :2], 0.0)).max(axis=1))
+    status[finite & (chord <= 1e-9 * scale)] = COINCIDENT
+    bad = status != -1
+    starts[bad] = [0.0, 0.0, 0.0, 0.0]
+    goals[bad] = [1.0, 0.0, 0.0, 0.0]
+    return status, np.where(bad, 1.0, chord)
+
+
+def _results(status, nit, state) -> list[SpiralResult]:
+    coeffs, residual = state.coeffs.copy(), state.r.copy()
+    residual[np.isin(status, (NOT_FINITE, COINCIDENT))] = np.inf
+    starts, lengths = state.starts[:, :3].tolist(), state.S.tolist()
+    return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, residual[i],
+                         CurvaturePath(tuple(starts[i]), coeffs[i], lengths[i]))
+            for i, (st, it) in enumerate(zip(status.tolist(), nit.tolist()))]
+
+
+def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:
+    """Solve one cubic spiral from `start` to `goal`, each (x, y, theta, kappa) in mm, rad, 1/mm."""
+    return solve_cubic_batch([start], [goal], gain=gain, max_iter=max_iter)[0]

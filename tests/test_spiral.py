@@ -1,0 +1,124 @@
+"""The cubic spiral solver (paper eq. 1-4, Algorithm 1) against an independent integrator."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
+
+from planner.curvature_path import CurvaturePath
+from planner.spiral import (COINCIDENT, NOT_FINITE, solve_cubic, solve_cubic_batch, wrap_angle)
+
+PAPER_START = (60.0, 60.0, np.pi / 4, 0.008)
+
+
+def integrate_dop853(start, coeffs, length):
+    """End posture (x, y, theta, kappa) of the path by scipy's DOP853 at rtol 1e-12."""
+    def rhs(s, q):
+        return [np.cos(q[2]), np.sin(q[2]), np.polynomial.polynomial.polyval(s, coeffs)]
+
+    sol = solve_ivp(rhs, (0.0, length), list(start[:3]), method="DOP853", rtol=1e-12, atol=1e-12)
+    x, y, theta = sol.y[:, -1]
+    return np.array([x, y, theta, np.polynomial.polynomial.polyval(length, coeffs)])
+
+
+def paper_fan(n=61):
+    thetas = np.linspace(-0.2, 1.0, n)
+    goals = np.column_stack([np.full(n, 130.0), np.full(n, 160.0), thetas, np.full(n, 0.008)])
+    return np.tile(PAPER_START, (n, 1)), goals
+
+
+def assert_meets_goal(result, goal, tol_mm=1e-9, tol_rad=1e-9):
+    assert result.success, result.message
+    end = integrate_dop853(result.path.start, result.coeffs, result.length)
+    assert np.hypot(end[0] - goal[0], end[1] - goal[1]) <= tol_mm
+    assert abs(wrap_angle(end[2] - goal[2])) <= tol_rad
+    assert abs(end[3] - goal[3]) <= 1e-12
+
+
+def test_the_cubic_meets_all_four_end_constraints_to_1e9_over_the_paper_fan():
+    starts, goals = paper_fan()
+    results = solve_cubic_batch(starts, goals)
+    for result, goal in zip(results, goals):
+        assert_meets_goal(result, goal)
+        assert result.length > 0 and len(result.coeffs) == 4 and result.coeffs[0] == 0.008
+
+
+def test_batch_and_single_solves_agree():
+    starts, goals = paper_fan(7)
+    batch = solve_cubic_batch(starts, goals)
+    for i in range(7):
+        single = solve_cubic(starts[i], goals[i])
+        assert np.allclose(single.coeffs, batch[i].coeffs, rtol=1e-9, atol=1e-15)
+        assert single.length == pytest.approx(batch[i].length, rel=1e-12)
+
+
+def test_the_papers_fixed_gain_update_also_converges():
+    goal = (130.0, 160.0, 0.5, 0.008)
+    result = solve_cubic(PAPER_START, goal, gain=0.5)
+    assert_meets_goal(result, goal)
+    assert result.nit > solve_cubic(PAPER_START, goal).nit  # damping costs iterations
+
+
+bounded = st.floats(-1.0, 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(k0=st.floats(-0.01, 0.01), a=bounded, b=bounded, c=bounded,
+       length=st.floats(20.0, 200.0), theta0=st.floats(-np.pi, np.pi))
+def test_goals_reached_by_bounded_cubics_are_solved_to_tolerance(k0, a, b, c, length, theta0):
+    # coefficients scaled so that |kappa| stays below about 0.04 /mm along the path
+    coeffs = np.array([k0, 0.01 * a / length, 0.01 * b / length**2, 0.01 * c / length**3])
+    true_path = CurvaturePath((10.0, -5.0, theta0), coeffs, length)
+    goal = integrate_dop853((10.0, -5.0, theta0), coeffs, length)
+    result = solve_cubic((10.0, -5.0, theta0, k0), goal)
+    assert_meets_goal(result, goal)
+    assert result.length == pytest.approx(length, rel=1e-6)  # the gentle spiral is unique
+    assert np.allclose(true_path.end_state(), goal, atol=1e-9)
+
+
+def test_exact_curvature_bounds_dominate_dense_samples_and_are_attained():
+    starts, goals = paper_fan(9)
+    for result in solve_cubic_batch(starts, goals):
+        max_k, max_dk = result.curvature_bounds()
+        samples = result.sample(0.01)
+        assert np.abs(samples.kappa).max() <= max_k + 1e-15
+        assert np.abs(samples.dkappa_ds).max() <= max_dk + 1e-15
+        assert np.abs(samples.kappa).max() >= max_k - 1e-8  # attained within the sampling error
+        assert np.abs(samples.dkappa_ds).max() >= max_dk - 1e-8
+
+
+def test_samples_match_the_end_state_and_the_integrator():
+    result = solve_cubic(PAPER_START, (130.0, 160.0, 0.3, 0.008))
+    samples = result.sample(0.5)
+    assert np.diff(samples.s).max() <= 0.5 + 1e-12
+    end = integrate_dop853(result.path.start, result.coeffs, result.length)
+    assert np.hypot(samples.x[-1] - end[0], samples.y[-1] - end[1]) <= 1e-9
+    mid = len(samples.s) // 2
+    mid_state = integrate_dop853(result.path.start, result.coeffs, samples.s[mid])
+    assert np.hypot(samples.x[mid] - mid_state[0], samples.y[mid] - mid_state[1]) <= 1e-9
+
+
+@pytest.mark.parametrize("goal, status", [
+    ((60.0, 60.0, 1.0, 0.0), COINCIDENT),
+    ((np.nan, 60.0, 1.0, 0.0), NOT_FINITE),
+    ((np.inf, 60.0, 1.0, 0.0), NOT_FINITE),
+])
+def test_degenerate_goals_fail_at_once_with_a_reason(goal, status):
+    result = solve_cubic(PAPER_START, goal)
+    assert not result.success and result.status == status and result.nit == 0
+    assert result.message
+
+
+@pytest.mark.parametrize("goal", [
+    (0.0, 0.0, 0.0, 0.0),  # behind the start
+    (61.0, 61.0, -2.0, 0.0),  # 1.4 mm away with a 2.8 rad turn
+    (160.0, 60.0, 0.7, 0.9),  # arrival curvature of 0.9 /mm
+])
+def test_unreachable_goals_stop_with_success_false_never_nan_or_nonpositive_length(goal):
+    result = solve_cubic(PAPER_START, goal)
+    if result.success:  # a converged answer must then be genuinely right
+        assert_meets_goal(result, goal)
+    else:
+        assert result.message and result.nit <= 60
+    assert np.all(np.isfinite(result.coeffs)) and result.length > 0

@@ -1,0 +1,24 @@
+"""Parsing of command-line values into validated numbers (raising InputError, never a traceback)."""
+
+import math
+
+from planner.errors import InputError
+
+
+def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
+    """'1,2,3' -> (1.0, 2.0, 3.0); exactly `count` finite numbers or InputError naming `what`."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != count:
+        raise InputError(f"{what} needs {count} comma-separated numbers, got {text!r}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise InputError(f"{what}: not a number in {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"{what}: NaN or infinite value in {text!r}")
+    return values
+
+
+def finite_or_none(values):
+    """Floats with NaN/inf replaced by None, for JSON (which has no infinity)."""
+    return [float(v) if math.isfinite(v) else None for v in values]

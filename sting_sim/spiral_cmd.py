@@ -1,0 +1,96 @@
+"""`sting-sim spiral`: solve cubic spirals from the command line, one or a JSON batch."""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from planner.errors import InputError
+from planner.io import atomic_write_json
+from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
+from sting_sim.cli_args import finite_or_none
+
+
+def result_record(result: SpiralResult) -> dict:
+    """The JSON record of one solve (the `--json` and `--batch` output format)."""
+    max_k, max_dk = result.curvature_bounds() if result.success else (None, None)
+    return {
+        "success": bool(result.success),
+        "message": result.message,
+        "coeffs": finite_or_none(result.coeffs) if result.success else None,
+        "length": result.length if result.success else None,
+        "residual": finite_or_none(result.residual),
+        "iterations": result.nit,
+        "max_abs_kappa": max_k,
+        "max_abs_dkappa": max_dk,
+    }
+
+
+def run_single(start, goal, as_json: bool) -> int:
+    result = solve_cubic(start, goal)
+    if not result.success:
+        raise InputError(f"spiral not found: {result.message} (after {result.nit} iterations)")
+    if as_json:
+        print(json.dumps(result_record(result), indent=1))
+        return 0
+    max_k, max_dk = result.curvature_bounds()
+    c = result.coeffs
+    r = result.residual
+    print(f"converged in {result.nit} iterations")
+    print(f"length S         {result.length:.6f} mm")
+    print(f"kappa(s) = {c[0]:.9e} + {c[1]:.9e} s + {c[2]:.9e} s^2 + {c[3]:.9e} s^3   (s in mm)")
+    print(f"max |kappa|      {max_k:.6g} /mm")
+    print(f"max |dkappa/ds|  {max_dk:.6g} /mm^2")
+    print(f"residual         dx {r[0]:.1e} mm, dy {r[1]:.1e} mm, dtheta {r[2]:.1e} rad, dkappa {r[3]:.1e} /mm")
+    return 0
+
+
+def _parse_entry(i, entry):
+    """(start, goal) of batch entry i, or raise InputError naming the entry."""
+    if not isinstance(entry, dict) or set(entry) != {"start", "goal"}:
+        raise InputError(f"entry {i}: expected an object with keys 'start' and 'goal'")
+    out = []
+    for key in ("start", "goal"):
+        v = entry[key]
+        ok = isinstance(v, list) and len(v) == 4 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+        if not ok:
+            raise InputError(f"entry {i}: '{key}' must be a list of 4 finite numbers [x, y, theta, kappa]")
+        out.append([float(x) for x in v])
+    return out
+
+
+def run_batch(in_path: Path, out_path: Path | None) -> int:
+    if not in_path.is_file():
+        raise InputError(f"batch file not found: {in_path}")
+    try:
+        entries = json.loads(in_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{in_path}: malformed JSON: {exc}") from None
+    if not isinstance(entries, list):
+        raise InputError(f"{in_path}: expected a JSON list of {{'start': [...], 'goal': [...]}} objects")
+    records: list = [None] * len(entries)
+    valid, starts, goals = [], [], []
+    for i, entry in enumerate(entries):
+        try:
+            start, goal = _parse_entry(i, entry)
+        except InputError as exc:
+            records[i] = {"success": False, "message": str(exc), "coeffs": None, "length": None,
+                          "residual": None, "iterations": 0, "max_abs_kappa": None, "max_abs_dkappa": None}
+            continue
+        valid.append(i)
+        starts.append(start)
+        goals.append(goal)
+    if valid:
+        for i, result in zip(valid, solve_cubic_batch(np.array(starts), np.array(goals))):
+            records[i] = result_record(result)
+    if out_path is None:
+        json.dump(records, sys.stdout, indent=1)
+        print()
+    else:
+        atomic_write_json(out_path, records)
+        solved = sum(r["success"] for r in records)
+        print(f"{solved} of {len(records)} spirals solved; wrote {out_path}")
+    return 0

@@ -1,0 +1,122 @@
+"""Cubic spiral solve times: sting-sim's batched Newton against two baselines in one process.
+
+The paper's query: start (60, 60, pi/4, 0.008), target (130, 160, 0.008), 61 arrival headings
+theta_T in [-0.2, 1.0]. Baselines: scipy.optimize.root (hybr) on the same residual and analytic
+Jacobian from the same initial guess; and the way common open implementations do it: a forward
+Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Prints a table; not a test.
+
+    python benchmarks/bench_spiral.py [--repeats N]
+"""
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+from scipy.optimize import root
+
+from planner.spiral import _residual, initial_guess, solve_cubic, solve_cubic_batch
+
+START = np.array([60.0, 60.0, math.pi / 4, 0.008])
+THETAS = np.linspace(-0.2, 1.0, 61)
+GOALS = np.column_stack([np.full(61, 130.0), np.full(61, 160.0), THETAS, np.full(61, 0.008)])
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def solve_scipy_root(goal, analytic_jacobian=False):
+    """scipy.optimize.root (hybr) on the same residual from the same initial guess; with its own
+    finite-difference Jacobian by default, or given sting-sim's analytic one."""
+    start, goal = START[None], np.asarray(goal)[None]
+    coeffs0, S0 = initial_guess(start, goal)
+
+    def fun(p):
+        coeffs = np.array([[START[3], p[0], p[1], p[2]]])
+        r, J = _residual(start, goal, coeffs, np.array([p[3]]))
+        return (r[0], J[0]) if analytic_jacobian else r[0]
+
+    sol = root(fun, np.r_[coeffs0[0, 1:], S0], jac=analytic_jacobian, method="hybr", options={"xtol": 1e-13})
+    return sol.success, np.abs(fun(sol.x)[0] if analytic_jacobian else fun(sol.x))[:2].max()
+
+
+def euler_rollout(p, ds=0.1):
+    a, b, c, S = p
+    x, y, th = START[0], START[1], START[2]
+    s = 0.0
+    n = max(1, int(S / ds))
+    h = S / n
+    for _ in range(n):
+        k = START[3] + a * s + b * s * s + c * s * s * s
+        x += h * math.cos(th)
+        y += h * math.sin(th)
+        th += h * k
+        s += h
+    return np.array([x, y, th, START[3] + a * S + b * S * S + c * S ** 3])
+
+
+def solve_euler_fd(goal, tol=1e-6, max_iter=30):
+    """Newton with a finite-difference Jacobian of an Euler rollout (the common open pattern)."""
+    coeffs0, S0 = initial_guess(START[None], np.asarray(goal)[None])
+    p = np.r_[coeffs0[0, 1:], S0]
+    steps = np.array([1e-8, 1e-10, 1e-12, 1e-4])
+    for _ in range(max_iter):
+        f = euler_rollout(p)
+        r = f - goal
+        if np.abs(r[:2]).max() < tol and abs(r[2]) < tol:
+            return True, p
+        J = np.column_stack([(euler_rollout(p + np.eye(4)[j] * steps[j]) - f) / steps[j] for j in range(4)])
+        p = p - np.linalg.solve(J, r)
+    return False, p
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=30)
+    n = parser.parse_args().repeats
+    starts = np.tile(START, (61, 1))
+    one_goal = GOALS[30]
+    solve_cubic_batch(starts, GOALS)  # warm up caches
+
+    fan = median_time(lambda: solve_cubic_batch(starts, GOALS), n) / 61
+    single = median_time(lambda: solve_cubic(START, one_goal), n * 5)
+    scipy_t = median_time(lambda: [solve_scipy_root(g) for g in GOALS], max(3, n // 5)) / 61
+    scipy_jac_t = median_time(lambda: [solve_scipy_root(g, True) for g in GOALS], max(3, n // 5)) / 61
+    euler_t = median_time(lambda: [solve_euler_fd(g) for g in GOALS[::10]], 3) / len(GOALS[::10])
+
+    results = solve_cubic_batch(starts, GOALS)
+    worst = max(np.abs(r.residual[:2]).max() for r in results)
+    ok = sum(r.success for r in results)
+    scipy_worst = max(solve_scipy_root(g)[1] for g in GOALS)
+    scipy_jac_worst = max(solve_scipy_root(g, True)[1] for g in GOALS)
+    e_ok, e_p = solve_euler_fd(one_goal)
+    exact_end = _residual(START[None], one_goal[None], np.array([[START[3], *e_p[:3]]]), e_p[3:])[0][0]
+    euler_err = np.hypot(exact_end[0], exact_end[1])
+
+    rows = [
+        ("sting-sim batched fan (61), per solve", fan, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm"),
+        ("sting-sim single solve", single, "same solver, batch of one"),
+        ("scipy.optimize.root (hybr), per solve", scipy_t, f"own FD Jacobian, worst |dx,dy| {scipy_worst:.1e} mm"),
+        ("scipy root + our analytic Jacobian", scipy_jac_t, f"worst |dx,dy| {scipy_jac_worst:.1e} mm"),
+        ("Euler 0.1 mm + finite differences", euler_t, f"true end-point error {euler_err:.2e} mm"),
+    ]
+    print(f"{'method':44s} {'median time':>12s}   note")
+    for name, t, note in rows:
+        print(f"{name:44s} {t * 1e6:9.1f} us   {note}")
+    print()
+    print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
+    print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
+    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched, {scipy_t / single:.1f}x single (goal >= 50x)")
+    print(f"  ... when scipy is given our Jacobian: {scipy_jac_t / fan:.0f}x batched, {scipy_jac_t / single:.1f}x single")
+    print(f"speed-up over Euler + finite diffs:     {euler_t / fan:.0f}x batched, {euler_t / single:.0f}x single")
+
+
+if __name__ == "__main__":
+    main()

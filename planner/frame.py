@@ -57,6 +57,26 @@ class Grid:
         values = map_coordinates(field, coords, order=1, mode="nearest")
         return values.reshape(x.shape)
 
+    def bilinear_with_gradient(self, field: np.ndarray, x, y):
+        """Bilinear interpolant of a per-pixel-centre `field` at world (x, y) [mm] and its exact
+        gradient (d/dx, d/dy per mm), so that an optimiser sees one consistent function.
+        Points beyond the outer pixel centres are clamped to them (zero outward gradient)."""
+        h = self.mm_per_px
+        rows, cols = self.shape
+        u = np.clip(np.asarray(x, float) / h - 0.5, 0.0, cols - 1.0)  # column coordinate
+        v = np.clip(rows - 0.5 - np.asarray(y, float) / h, 0.0, rows - 1.0)  # row coordinate
+        c0 = np.minimum(u.astype(int), cols - 2)
+        r0 = np.minimum(v.astype(int), rows - 2)
+        fu, fv = u - c0, v - r0
+        f00, f01 = field[r0, c0], field[r0, c0 + 1]
+        f10, f11 = field[r0 + 1, c0], field[r0 + 1, c0 + 1]
+        top = f00 + fu * (f01 - f00)
+        bottom = f10 + fu * (f11 - f10)
+        value = top + fv * (bottom - top)
+        d_du = (f01 - f00) * (1 - fv) + (f11 - f10) * fv
+        d_dv = bottom - top
+        return value, d_du / h, -d_dv / h  # row index grows downwards, y upwards
+
     def extent_mm(self) -> tuple[float, float, float, float]:
         """(left, right, bottom, top) in mm, for matplotlib's imshow(extent=...)."""
         return (0.0, self.width_mm, 0.0, self.height_mm)

@@ -1,0 +1,228 @@
+"""A fan of candidate paths over arrival headings, their feasibility, and eq. 10 selection
+(paper section III-C). World frame, mm, rad.
+
+Methods, for candidates whose cubic is infeasible:
+  cubic     none: the cubic fan only.
+  paper     quartic minimising L_new (eq. 7-9), for cubics that collide; bounds checked after.
+  thompson  quartic minimising Thompson and Kagami's L (eq. 6), likewise.
+  sting     orders 4 .. max_order in turn, minimising the penetration cost with |kappa| and
+            |dkappa/ds| as constraints inside the optimisation, for every infeasible cubic.
+"""
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
+from planner.cspace import ClearanceField
+from planner.curvature_path import CurvaturePath
+from planner.optimize import Goal, optimize_path, retarget
+from planner.riskmap import RiskMap
+from planner.spiral import solve_cubic_batch
+
+METHODS = ("sting", "paper", "thompson", "cubic")
+VIOLATIONS = ("curvature", "curvature_rate", "collision")  # status precedence
+CLEARANCE_SPACING_MM = 0.25
+# The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
+# on the bundled scenarios no cubic beyond 1.15x was ever made feasible, and each try costs
+# four constrained optimisations.
+DEFORM_SCREEN = 1.5
+
+
+@dataclass(frozen=True)
+class PlanQuery:
+    """What to plan: start posture (x, y, theta, kappa), target (x, y, kappa), arrival headings
+    theta_T [rad] (and optional arrival curvatures), limits, eq. 10 weights and the method."""
+
+    start: tuple[float, float, float, float]
+    target: tuple[float, float, float]
+    thetas: tuple[float, ...]
+    kappa_max: float
+    dkappa_max: float
+    clearance_mm: float
+    weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
+    arrival_kappas: tuple[float, ...] | None = None  # default: (target kappa,)
+    method: str = "sting"
+    max_order: int = 7
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate path and its evaluation. `stage` names what produced the path: 'cubic' or
+    the obstacle cost that deformed it. `violations` lists every failed constraint."""
+
+    theta_T: float
+    kappa_T: float
+    status: str
+    violations: tuple[str, ...]
+    path: CurvaturePath | None
+    stage: str
+    length: float | None = None
+    min_clearance_mm: float | None = None
+    risk: float | None = None
+    max_abs_kappa: float | None = None
+    max_abs_dkappa: float | None = None
+    cost: float | None = None  # eq. 10, feasible candidates only
+
+    @property
+    def order(self) -> int | None:
+        return self.path.order if self.path is not None else None
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    query: PlanQuery
+    candidates: list[Candidate]
+    selected: int | None
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def selected_candidate(self) -> Candidate | None:
+        return None if self.selected is None else self.candidates[self.selected]
+
+    def failure_summary(self) -> str:
+        """Why no candidate is feasible: how many failed each way."""
+        counts = {v: sum(v in c.violations for c in self.candidates) for v in VIOLATIONS}
+        counts["no_convergence"] = sum(c.status == "no_convergence" for c in self.candidates)
+        parts = [f"{n} of {len(self.candidates)} {name}" for name, n in counts.items() if n]
+        return "no feasible candidate: " + ", ".join(parts)
+
+
+def evaluate(path: CurvaturePath, riskmap: RiskMap, field_: ClearanceField, query: PlanQuery):
+    """(violations, metrics) of a path: exact curvature bounds; clearance and accumulated risk
+    eta = int r ds (r = level / 255 of the pixel under the path) sampled every 0.25 mm or less.
+    Samples off the map count as clearance 0 and risk 1."""
+    max_k, max_dk = path.curvature_bounds()
+    samples = path.sample(CLEARANCE_SPACING_MM)
+    on_map = riskmap.grid.contains(samples.x, samples.y)
+    clearance = np.where(on_map, field_.distance_at(samples.x, samples.y), 0.0)
+    rows, cols = riskmap.grid.pixel_index(samples.x, samples.y)
+    r = np.ones_like(samples.s)
+    r[on_map] = riskmap.risk[rows[on_map], cols[on_map]]
+    risk = float(np.sum((r[1:] + r[:-1]) / 2 * np.diff(samples.s)))
+    violations = []
+    if max_k > query.kappa_max:
+        violations.append("curvature")
+    if max_dk > query.dkappa_max:
+        violations.append("curvature_rate")
+    if clearance.min() < query.clearance_mm:
+        violations.append("collision")
+    metrics = dict(length=path.length, min_clearance_mm=float(clearance.min()), risk=risk,
+                   max_abs_kappa=max_k, max_abs_dkappa=max_dk)
+    return tuple(violations), metrics
+
+
+def _candidate(theta_T, kappa_T, path, stage, riskmap, field_, query):
+    violations, metrics = evaluate(path, riskmap, field_, query)
+    status = violations[0] if violations else "feasible"
+    return Candidate(theta_T, kappa_T, status, violations, path, stage, **metrics)
+
+
+def obstacle_costs(riskmap: RiskMap, field_: ClearanceField, method: str):
+    """The cost a method minimises (built once per map)."""
+    if method == "paper":
+        return window_cost(field_)
+    if method == "thompson":
+        return inverse_distance_cost(riskmap.avoid, riskmap.grid)
+    if method == "sting":
+        return PenetrationCost(field_)
+    return None
+
+
+def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=None) -> Candidate:
+    """Try to make an infeasible cubic feasible with higher-order polynomials and `cost`. A
+    feasible deformed `neighbour` (the previous fan candidate) is re-aimed at this candidate's
+    goal first: often feasible as it is, and otherwise the better starting point."""
+    goal = Goal(query.start, (query.target[0], query.target[1], cand.theta_T, cand.kappa_T),
+                query.kappa_max, query.dkappa_max)
+    if query.method == "sting":
+        orders, constrain = list(range(4, query.max_order + 1)), True
+    else:
+        orders, constrain = [4], False
+    best, init = cand, cand.path
+    if neighbour is not None and neighbour.path.order in orders:
+        warm = retarget(neighbour.path, goal)
+        if warm is not None:
+            new = _candidate(cand.theta_T, cand.kappa_T, warm, cost.name, riskmap, field_, query)
+            if new.status == "feasible":
+                return new
+            init, orders = warm, orders[orders.index(neighbour.path.order):]
+    for order in orders:
+        outcome = optimize_path(goal, init, order, cost, constrain_curvature=constrain)
+        if not outcome.success:
+            continue
+        new = _candidate(cand.theta_T, cand.kappa_T, outcome.path, cost.name, riskmap, field_, query)
+        if new.status == "feasible":
+            return new
+        if len(new.violations) <= len(best.violations):
+            best = new
+        init = outcome.path
+    return best
+
+
+def _worth_deforming(c: Candidate, query: PlanQuery) -> bool:
+    if c.path is None or c.status == "feasible":
+        return False
+    if query.method != "sting":
+        return "collision" in c.violations
+    excess = max(c.max_abs_kappa / query.kappa_max, c.max_abs_dkappa / query.dkappa_max)
+    return excess <= DEFORM_SCREEN
+
+
+def select(candidates: list[Candidate], weights) -> tuple[list[Candidate], int | None]:
+    """Eq. 10 over the feasible candidates: C = a phi/max phi + b (1 - psi/max psi) + g eta/max eta
+    (phi length, psi minimum clearance, eta accumulated risk). Returns candidates with `cost` set
+    and the index of the minimum (the first on ties), or None when none is feasible."""
+    feasible = [i for i, c in enumerate(candidates) if c.status == "feasible"]
+    if not feasible:
+        return candidates, None
+    alpha, beta, gamma = weights
+    phi = np.array([candidates[i].length for i in feasible])
+    psi = np.array([candidates[i].min_clearance_mm for i in feasible])
+    eta = np.array([candidates[i].risk for i in feasible])
+
+    def ratio(v):
+        return v / v.max() if v.max() > 0 else np.zeros_like(v)
+
+    cost = alpha * ratio(phi) + beta * (1 - ratio(psi)) + gamma * ratio(eta)
+    out = list(candidates)
+    for i, c in zip(feasible, cost):
+        out[i] = replace(candidates[i], cost=float(c))
+    return out, feasible[int(np.argmin(cost))]
+
+
+def plan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) -> PlanResult:
+    """Plan the fan of `query` on a validated map and clearance field (see planner.scenario)."""
+    timings = {}
+    t0 = time.perf_counter()
+    kappas = query.arrival_kappas or (query.target[2],)
+    pairs = [(th, k) for k in kappas for th in query.thetas]
+    goals = np.array([[query.target[0], query.target[1], th, k] for th, k in pairs])
+    cubics = solve_cubic_batch(np.tile(query.start, (len(pairs), 1)), goals)
+    timings["cubic_fan"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    candidates = []
+    for (th, k), res in zip(pairs, cubics):
+        if res.success:
+            candidates.append(_candidate(th, k, res.path, "cubic", riskmap, field_, query))
+        else:
+            candidates.append(Candidate(th, k, "no_convergence", (), None, "cubic"))
+    timings["evaluate_cubics"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if query.method != "cubic":
+        cost = cost or obstacle_costs(riskmap, field_, query.method)
+        previous = None
+        for i, c in enumerate(candidates):
+            if _worth_deforming(c, query):
+                neighbour = previous if previous is not None and previous.stage != "cubic" else None
+                candidates[i] = _deform(c, query, cost, riskmap, field_, neighbour)
+            previous = candidates[i] if candidates[i].status == "feasible" else None
+    timings["obstacle_optimisation"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    candidates, selected = select(candidates, query.weights)
+    timings["selection"] = time.perf_counter() - t0
+    return PlanResult(query, candidates, selected, timings)

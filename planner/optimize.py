@@ -1,0 +1,187 @@
+"""Obstacle-avoiding curvature polynomials (paper section III-B2, extended).
+
+Minimises an obstacle cost int_0^S f(x(s), y(s)) ds over p = [c_1 .. c_n, S] for a curvature
+polynomial of order n >= 4, subject to the four end-point equalities (x, y, theta, kappa)(S) =
+goal and, optionally, |kappa(s)| <= kappa_max and |dkappa/ds| <= dkappa_max at sample points.
+
+Method: SLSQP (scipy) with analytic gradients on scaled variables z = [c_k L^(k+1), S / L]
+(L the chord), started from a lower-order solution padded with zeros; then a few minimum-norm
+Newton steps on the end-point equalities alone, so the end point meets the cubic solver's
+tolerance. Converged means SLSQP reported success (its KKT test at ftol) and the polished end
+point is within 1e-9 mm, 1e-9 rad and 1e-12 /mm. The caller re-checks the curvature bounds
+exactly and the clearance by dense sampling.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from planner.curvature_path import CurvaturePath, end_state_and_jacobian, theta_coeffs
+from planner.spiral import wrap_angle
+
+_GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
+BOUND_MARGIN = 0.995  # curvature constraints at 99.5 % of the bound, for the exact re-check
+
+
+@dataclass(frozen=True)
+class Goal:
+    """End postures and limits of one path problem, world frame (mm, rad, 1/mm, 1/mm²)."""
+
+    start: tuple[float, float, float, float]
+    goal: tuple[float, float, float, float]
+    kappa_max: float
+    dkappa_max: float
+
+
+@dataclass(frozen=True)
+class OptimizeOutcome:
+    success: bool
+    message: str
+    path: CurvaturePath
+    nit: int
+    cost: float
+
+
+def points_and_jacobian(start, coeffs, S, n_intervals):
+    """Positions at u_j = j / n_intervals of the path (s_j = S u_j) and their derivatives w.r.t.
+    p = [c_1 .. c_n, S]. x_j, y_j by 3-point Gauss-Legendre per interval; returns
+    (u (M+1,), x, y, dx_dp (M+1, n+1), dy_dp)."""
+    n1 = len(coeffs)
+    u = np.linspace(0.0, 1.0, n_intervals + 1)
+    h = 1.0 / n_intervals
+    s_nodes = S * (u[:-1, None] + h * (_GL3_T + 1) / 2)  # (M, 3)
+    wq = S * h / 2 * _GL3_W
+    th_poly = theta_coeffs(start[2], coeffs)
+    theta = np.polynomial.polynomial.polyval(s_nodes, th_poly)
+    cos_w, sin_w = np.cos(theta) * wq, np.sin(theta) * wq
+    k = np.arange(1, n1)
+    P = s_nodes[..., None] ** (k + 1) / (k + 1)  # d theta(s) / d c_k, (M, 3, n)
+
+    def cumulate(values):  # per-interval sums -> cumulative values at u_0 .. u_M
+        return np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(values, axis=0)])
+
+    x = start[0] + cumulate(cos_w.sum(axis=1))
+    y = start[1] + cumulate(sin_w.sum(axis=1))
+    dx_dc = cumulate(-(sin_w[..., None] * P).sum(axis=1))
+    dy_dc = cumulate((cos_w[..., None] * P).sum(axis=1))
+    theta_u = np.polynomial.polynomial.polyval(S * u, th_poly)
+    dx_dp = np.column_stack([dx_dc, u * np.cos(theta_u)])  # a point at s = S u moves along the path
+    dy_dp = np.column_stack([dy_dc, u * np.sin(theta_u)])
+    return u, x, y, dx_dp, dy_dp
+
+
+def path_cost(start, coeffs, S, cost, n_intervals):
+    """int_0^S f ds by the trapezoid rule on n_intervals, and its gradient w.r.t. p."""
+    u, x, y, dx_dp, dy_dp = points_and_jacobian(start, coeffs, S, n_intervals)
+    f, fx, fy = cost.integrand(x, y)
+    omega = np.full(len(u), 1.0 / n_intervals)
+    omega[[0, -1]] /= 2
+    value = S * omega @ f
+    grad = S * (omega * fx) @ dx_dp + S * (omega * fy) @ dy_dp
+    grad[-1] += omega @ f
+    return value, grad
+
+
+def _curvature_rows(coeffs, S, u):
+    """kappa(S u), dkappa/ds(S u) and their derivatives w.r.t. p, at the points u."""
+    n1 = len(coeffs)
+    s = S * u
+    k = np.arange(1, n1)
+    d1 = np.polynomial.polynomial.polyder(coeffs)
+    d2 = np.polynomial.polynomial.polyder(d1)
+    pv = np.polynomial.polynomial.polyval
+    kap, dkap = pv(s, coeffs), pv(s, d1)
+    dkap_dp = np.column_stack([s[:, None] ** k, u * dkap])
+    ddkap_dp = np.column_stack([k * s[:, None] ** (k - 1), u * pv(s, d2)])
+    return kap, dkap, dkap_dp, ddkap_dp
+
+
+def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrain_curvature: bool,
+                  max_iter: int = 100, spacing_mm: float = 1.0) -> OptimizeOutcome:
+    """Minimise `cost` over order-`order` curvature polynomials meeting `goal`'s end postures,
+    starting from `init` (any lower order, padded with zero coefficients)."""
+    start = np.asarray(goal.start, float)
+    target = np.asarray(goal.goal, float)
+    L = max(float(np.hypot(*(target[:2] - start[:2]))), 1.0)
+    coeffs0 = np.zeros(order + 1)
+    coeffs0[: len(init.coeffs)] = init.coeffs
+    kpow = np.arange(2, order + 2)  # c_k scaled by L^(k+1), k = 1 .. n
+    to_p = np.r_[1.0 / L**kpow, L]  # dp/dz (diagonal)
+    z0 = np.r_[coeffs0[1:] / to_p[:-1], init.length / L]
+    n_intervals = max(32, int(np.ceil(init.length / spacing_mm)))
+    u_check = np.linspace(0.0, 1.0, 41)
+    kappa_lim, dkappa_lim = BOUND_MARGIN * goal.kappa_max, BOUND_MARGIN * goal.dkappa_max
+    row_scale = np.array([1 / L, 1 / L, 1.0, L])  # dx/L, dy/L, dtheta, L dkappa
+
+    def unpack(z):
+        return np.r_[start[3], z[:-1] * to_p[:-1]], z[-1] * L
+
+    cost0 = max(path_cost(start[:3], coeffs0, init.length, cost, n_intervals)[0], 1e-12)
+
+    def objective(z):
+        coeffs, S = unpack(z)
+        value, grad = path_cost(start[:3], coeffs, S, cost, n_intervals)
+        return value / cost0, grad * to_p / cost0
+
+    def end_residual(z):
+        coeffs, S = unpack(z)
+        end, J = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
+        r = end[0] - target
+        r[2] = wrap_angle(r[2])
+        return r * row_scale, (J[0] * row_scale[:, None]) * to_p
+
+    constraints = [{"type": "eq", "fun": lambda z: end_residual(z)[0], "jac": lambda z: end_residual(z)[1]}]
+    if constrain_curvature:
+        def bounds_fun(z):
+            coeffs, S = unpack(z)
+            kap, dkap, _, _ = _curvature_rows(coeffs, S, u_check)
+            return np.r_[kappa_lim - kap, kappa_lim + kap, dkappa_lim - dkap, dkappa_lim + dkap] / np.r_[
+                np.full(2 * len(u_check), goal.kappa_max), np.full(2 * len(u_check), goal.dkappa_max)]
+
+        def bounds_jac(z):
+            coeffs, S = unpack(z)
+            _, _, dk, ddk = _curvature_rows(coeffs, S, u_check)
+            return np.vstack([-dk / goal.kappa_max, dk / goal.kappa_max,
+                              -ddk / goal.dkappa_max, ddk / goal.dkappa_max]) * to_p
+
+        constraints.append({"type": "ineq", "fun": bounds_fun, "jac": bounds_jac})
+    bounds = [(None, None)] * order + [(0.3, 20.0)]  # S between 0.3 and 20 chords
+    with np.errstate(all="ignore"):
+        sol = minimize(objective, z0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints,
+                       options={"maxiter": max_iter, "ftol": 1e-9})
+    coeffs, S = unpack(sol.x)
+    coeffs, S, end_ok = _polish(start, target, coeffs, S)
+    path = CurvaturePath(tuple(start[:3]), coeffs, S)
+    success = bool(sol.success) and end_ok and np.all(np.isfinite(coeffs))
+    message = "converged" if success else (sol.message if not sol.success else "end point not met after polish")
+    final_cost = path_cost(start[:3], coeffs, S, cost, n_intervals)[0]
+    return OptimizeOutcome(success, str(message), path, int(sol.nit), float(final_cost))
+
+
+def retarget(path: CurvaturePath, goal: Goal) -> CurvaturePath | None:
+    """The same-order path nearest to `path` (minimum-norm Newton steps) that meets `goal`'s end
+    postures, or None if that fails: a warm start from a neighbouring fan candidate."""
+    start, target = np.asarray(goal.start, float), np.asarray(goal.goal, float)
+    coeffs, S, ok = _polish(start, target, np.asarray(path.coeffs, float), path.length)
+    return CurvaturePath(tuple(start[:3]), coeffs, S) if ok and S > 0 else None
+
+
+def _polish(start, target, coeffs, S, steps=8):
+    """Minimum-norm Newton steps on the end-point equalities alone (SLSQP meets them to ~1e-8)."""
+    coeffs = coeffs.copy()
+    for _ in range(steps):
+        end, J = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
+        r = end[0] - target
+        r[2] = wrap_angle(r[2])
+        if np.abs(r[:2]).max() <= 1e-10 and abs(r[2]) <= 1e-11 and abs(r[3]) <= 1e-13:
+            return coeffs, S, True
+        col = S ** -np.arange(1, len(coeffs))  # scale c_k by S^-k, as in the cubic solver
+        col = np.r_[col, 1.0]
+        dq = np.linalg.lstsq(J[0] * col, -r, rcond=None)[0]
+        coeffs[1:] += dq[:-1] * col[:-1]
+        S += dq[-1]
+    end, _ = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
+    r = end[0] - target
+    ok = np.abs(r[:2]).max() <= 1e-9 and abs(wrap_angle(r[2])) <= 1e-9 and abs(r[3]) <= 1e-12
+    return coeffs, S, bool(ok)

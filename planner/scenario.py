@@ -1,0 +1,193 @@
+"""Scenario files (data/scenarios/*.toml) and the validation of a plan query.
+
+All input checks for planning happen here, once, raising InputError with one line that names
+the problem; the numerical code after it assumes valid input. Paths inside a scenario are
+relative to the scenario file.
+
+    schema = "sting-scenario/1"
+    name = "default"
+    map = "../maps/mni_coronal_y-8.png"
+    probe = "../../models/sting_4mm.toml"
+    start = { x = 120.0, y = 160.0, theta = -1.6, kappa = 0.0 }   # mm, mm, rad, 1/mm
+    target = { x = 110.0, y = 100.0, kappa = 0.0 }
+    [fan]        theta_min, theta_max [rad], count, optional arrival_kappas [1/mm]
+    [weights]    alpha, beta, gamma (>= 0, sum 1)
+    [solver]     method ("sting", "paper", "thompson", "cubic"), max_order (4..9),
+                 optional kappa_max and dkappa_max overriding the probe's
+"""
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from planner.cspace import ClearanceField
+from planner.errors import InputError
+from planner.fan import METHODS, PlanQuery
+from planner.probe import ProbeModel
+from planner.riskmap import RiskMap
+
+_TOP = {"schema": str, "name": str, "description": str, "map": str, "probe": str,
+        "start": dict, "target": dict, "fan": dict, "weights": dict, "solver": dict}
+_REQUIRED = ("map", "start", "target", "fan")
+_SECTIONS = {
+    "start": {"x": float, "y": float, "theta": float, "kappa": float},
+    "target": {"x": float, "y": float, "kappa": float},
+    "fan": {"theta_min": float, "theta_max": float, "count": int, "arrival_kappas": list},
+    "weights": {"alpha": float, "beta": float, "gamma": float},
+    "solver": {"method": str, "max_order": int, "kappa_max": float, "dkappa_max": float},
+}
+_OPTIONAL = {("fan", "arrival_kappas"), ("solver", "method"), ("solver", "max_order"),
+             ("solver", "kappa_max"), ("solver", "dkappa_max")}
+SCHEMA = "sting-scenario/1"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario as read: where its map and probe are, and the query (before overrides)."""
+
+    name: str
+    path: Path | None
+    map_path: Path
+    probe_path: Path | None
+    start: tuple[float, float, float, float]
+    target: tuple[float, float, float]
+    thetas: tuple[float, ...]
+    weights: tuple[float, float, float]
+    arrival_kappas: tuple[float, ...] | None
+    method: str
+    max_order: int
+    kappa_max: float | None
+    dkappa_max: float | None
+
+
+def _typed(value, kind, where):
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"{where} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise InputError(f"{where} must be finite, got {value!r}")
+        return float(value)
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise InputError(f"{where} must be an integer, got {value!r}")
+    if not isinstance(value, kind):
+        raise InputError(f"{where} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _section(data, name, src):
+    table = data.get(name, {})
+    spec = _SECTIONS[name]
+    unknown = set(table) - set(spec)
+    if unknown:
+        raise InputError(f"{src}: unknown key(s) {sorted(unknown)} in [{name}]; allowed: {sorted(spec)}")
+    out = {}
+    for key, kind in spec.items():
+        if key not in table:
+            if (name, key) not in _OPTIONAL and name != "weights":
+                raise InputError(f"{src}: [{name}] is missing '{key}'")
+            continue
+        out[key] = _typed(table[key], kind, f"{src}: {name}.{key}")
+    return out
+
+
+def linspace_thetas(theta_min: float, theta_max: float, count: int) -> tuple[float, ...]:
+    """count headings from theta_min to theta_max inclusive [rad]; rejects empty or reversed."""
+    if count < 1:
+        raise InputError(f"the heading count must be at least 1, got {count}")
+    if theta_max < theta_min or (theta_max == theta_min and count > 1):
+        raise InputError(f"heading range {theta_min}:{theta_max} is empty or reversed")
+    if count == 1:
+        return (float(theta_min),)
+    step = (theta_max - theta_min) / (count - 1)
+    return tuple(theta_min + i * step for i in range(count))
+
+
+def load_scenario(path) -> Scenario:
+    """Read and type-check a scenario TOML file (semantic checks happen in validate_query)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"scenario not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: malformed TOML: {exc}") from None
+    unknown = set(data) - set(_TOP)
+    if unknown:
+        raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")
+    for key, kind in _TOP.items():
+        if key in data:
+            _typed(data[key], kind, f"{path}: {key}")
+    for key in _REQUIRED:
+        if key not in data:
+            raise InputError(f"{path}: missing '{key}'")
+    if data.get("schema", SCHEMA) != SCHEMA:
+        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}")
+    start, target, fan = (_section(data, k, path) for k in ("start", "target", "fan"))
+    weights, solver = _section(data, "weights", path), _section(data, "solver", path)
+    kappas = fan.get("arrival_kappas")
+    if kappas is not None:
+        kappas = tuple(_typed(k, float, f"{path}: fan.arrival_kappas") for k in kappas)
+        if not kappas:
+            raise InputError(f"{path}: fan.arrival_kappas is empty")
+    w = (weights.get("alpha", 1 / 3), weights.get("beta", 1 / 3), weights.get("gamma", 1 / 3))
+    return Scenario(
+        name=data.get("name", path.stem), path=path,
+        map_path=(path.parent / data["map"]).resolve(),
+        probe_path=(path.parent / data["probe"]).resolve() if "probe" in data else None,
+        start=(start["x"], start["y"], start["theta"], start["kappa"]),
+        target=(target["x"], target["y"], target["kappa"]),
+        thetas=linspace_thetas(fan["theta_min"], fan["theta_max"], fan["count"]),
+        weights=w, arrival_kappas=kappas, method=solver.get("method", "sting"),
+        max_order=solver.get("max_order", 7), kappa_max=solver.get("kappa_max"),
+        dkappa_max=solver.get("dkappa_max"))
+
+
+def build_query(scenario: Scenario, probe: ProbeModel) -> PlanQuery:
+    """The plan query of a scenario, with the probe's limits unless the scenario overrides them."""
+    return PlanQuery(
+        start=scenario.start, target=scenario.target, thetas=scenario.thetas,
+        kappa_max=scenario.kappa_max if scenario.kappa_max is not None else probe.kappa_max_per_mm,
+        dkappa_max=scenario.dkappa_max if scenario.dkappa_max is not None else probe.dkappa_max_per_mm2,
+        clearance_mm=probe.clearance_mm, weights=scenario.weights,
+        arrival_kappas=scenario.arrival_kappas, method=scenario.method, max_order=scenario.max_order)
+
+
+def validate_query(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField) -> PlanQuery:
+    """Raise InputError naming the first problem of `query` on this map; return it unchanged."""
+    numbers = [*query.start, *query.target, *query.thetas, *query.weights, query.kappa_max, query.dkappa_max]
+    if not all(math.isfinite(v) for v in numbers):
+        raise InputError("the query has a NaN or infinite value")
+    if query.method not in METHODS:
+        raise InputError(f"unknown method {query.method!r}; choose from {', '.join(METHODS)}")
+    if not 4 <= query.max_order <= 9:
+        raise InputError(f"max_order must be between 4 and 9, got {query.max_order}")
+    if query.kappa_max <= 0 or query.dkappa_max <= 0:
+        raise InputError("kappa_max and dkappa_max must be positive")
+    if not query.thetas:
+        raise InputError("the heading range is empty")
+    if any(b < a for a, b in zip(query.thetas, query.thetas[1:])):
+        raise InputError("the heading range is reversed")
+    if any(w < 0 for w in query.weights) or abs(sum(query.weights) - 1) > 1e-9:
+        raise InputError(f"weights must be >= 0 and sum to 1, got {query.weights}")
+    for name, (x, y), kappa in (("start", query.start[:2], query.start[3]),
+                                ("target", query.target[:2], query.target[2])):
+        if not riskmap.grid.contains(x, y):
+            raise InputError(f"{name} ({x:g}, {y:g}) mm is outside the map "
+                             f"(0..{riskmap.grid.width_mm:g} x 0..{riskmap.grid.height_mm:g} mm)")
+        clearance = float(field_.distance_at(x, y))
+        if clearance < query.clearance_mm:
+            where = "inside an obstacle" if clearance == 0 else "too close to Avoid"
+            raise InputError(f"{name} ({x:g}, {y:g}) mm is {where}: clearance {clearance:.2f} mm "
+                             f"< required {query.clearance_mm:g} mm")
+        if abs(kappa) > query.kappa_max:
+            raise InputError(f"{name} curvature {kappa:g} /mm exceeds kappa_max {query.kappa_max:g} /mm")
+    for k in query.arrival_kappas or ():
+        if abs(k) > query.kappa_max:
+            raise InputError(f"arrival curvature {k:g} /mm exceeds kappa_max {query.kappa_max:g} /mm")
+    return query
+
+
+def with_overrides(query: PlanQuery, **changes) -> PlanQuery:
+    """The query with the given fields replaced (None values are ignored)."""
+    return replace(query, **{k: v for k, v in changes.items() if v is not None})

@@ -177,7 +177,8 @@ def validate_query(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField) -
                              f"(0..{riskmap.grid.width_mm:g} x 0..{riskmap.grid.height_mm:g} mm)")
         clearance = float(field_.distance_at(x, y))
         if clearance < query.clearance_mm:
-            where = "inside an obstacle" if clearance == 0 else "too close to Avoid"
+            row, col = riskmap.grid.pixel_index(x, y)
+            where = "inside an obstacle (Avoid)" if riskmap.avoid[row, col] else "too close to Avoid"
             raise InputError(f"{name} ({x:g}, {y:g}) mm is {where}: clearance {clearance:.2f} mm "
                              f"< required {query.clearance_mm:g} mm")
         if abs(kappa) > query.kappa_max:

@@ -35,6 +35,12 @@ def _cmd_riskmap(args) -> int:
     return atlas.run(args.mni_y, Path(args.out))
 
 
+def _cmd_plan(args) -> int:
+    from sting_sim import plan_cmd
+
+    return plan_cmd.run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
@@ -50,6 +56,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", metavar="IN.json", help='JSON list of {"start": [...], "goal": [...]}')
     p.add_argument("--out", metavar="OUT.json", help="with --batch: write results here instead of stdout")
     p.set_defaults(func=_cmd_spiral)
+
+    p = sub.add_parser("plan", help="plan a fan of paths and select one (paper eq. 10)",
+                       description="Plan curvature-polynomial paths over a fan of arrival headings, "
+                                   "avoid obstacles, check the probe's bounds and select by eq. 10. "
+                                   "Exit 0 with a selected path, 3 when none is feasible, 2 on bad input.")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--map", metavar="PNG", help="risk map, overriding the scenario's")
+    p.add_argument("--probe", metavar="TOML", help="probe model, overriding the scenario's")
+    p.add_argument("--start", metavar="X,Y,THETA,KAPPA", help="entry posture (mm, mm, rad, 1/mm)")
+    p.add_argument("--target", metavar="X,Y,KAPPA", help="target (mm, mm, 1/mm)")
+    p.add_argument("--theta-range", metavar="A:B:N", help="N absolute arrival headings from A to B [rad]")
+    p.add_argument("--weights", metavar="ALPHA,BETA,GAMMA", help="eq. 10 weights: length, clearance, risk (sum 1)")
+    p.add_argument("--kappa-max", metavar="K", help="curvature bound [1/mm], overriding the probe's")
+    p.add_argument("--method", choices=["sting", "paper", "thompson", "cubic"],
+                   help="obstacle method (default: the scenario's, else sting)")
+    p.add_argument("--weights-figure", action="store_true", help="also write plan_weights.png (paper Fig. 6)")
+    p.set_defaults(func=_cmd_plan)
 
     p = sub.add_parser("riskmap", help="build a risk map from an MNI152 coronal slice (atlas extra)",
                        description="Build a six-level risk map from the MNI ICBM152 2009a template "

@@ -1,0 +1,121 @@
+"""Figures (matplotlib, Agg): plan.png, the weights comparison, tracking.png. Saved atomically."""
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+from planner.io import atomic_write_bytes  # noqa: E402
+
+STATUS_COLOURS = {"feasible": "#2ca02c", "curvature": "#ff7f0e", "curvature_rate": "#e6c300",
+                  "collision": "#d62728", "no_convergence": "#7f7f7f"}
+SELECTED_COLOUR = "#00e5ff"
+
+
+def save_figure(fig, path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def draw_map(ax, riskmap, field_, window=None) -> None:
+    """Risk levels in grey (black Accessible .. white Avoid), the configuration-space outline
+    (Avoid dilated by D_c) dashed, mm axes; `window` = (x0, x1, y0, y1) mm zooms in."""
+    ax.imshow(riskmap.levels, cmap="gray", vmin=0, vmax=255, extent=riskmap.grid.extent_mm(),
+              interpolation="nearest")
+    x, y = riskmap.grid.pixel_centre(*np.mgrid[0 : riskmap.levels.shape[0], 0 : riskmap.levels.shape[1]])
+    ax.contour(x, y, field_.cspace.astype(float), levels=[0.5], colors="#ff66cc", linewidths=0.8,
+               linestyles="--")
+    if window:
+        ax.set_xlim(window[0], window[1])
+        ax.set_ylim(window[2], window[3])
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_aspect("equal")
+
+
+def _window(result, margin=20.0):
+    xs, ys = [result.query.start[0], result.query.target[0]], [result.query.start[1], result.query.target[1]]
+    for c in result.candidates:
+        if c.path is not None:
+            smp = c.path.sample(2.0)
+            xs += [smp.x.min(), smp.x.max()]
+            ys += [smp.y.min(), smp.y.max()]
+    x0, x1, y0, y1 = min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin
+    half = max(x1 - x0, y1 - y0) / 2
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return cx - half, cx + half, cy - half, cy + half
+
+
+def draw_candidates(ax, result, bold_selected=True) -> None:
+    """Every candidate coloured by status, the selected one bold, start and target marked."""
+    for c in result.candidates:
+        if c.path is not None:
+            smp = c.path.sample(1.0)
+            ax.plot(smp.x, smp.y, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.75)
+    chosen = result.selected_candidate
+    if chosen is not None and bold_selected:
+        smp = chosen.path.sample(0.5)
+        ax.plot(smp.x, smp.y, color=SELECTED_COLOUR, lw=2.6)
+    q = result.query
+    ax.plot(*q.start[:2], marker="o", color="white", mec="black", ms=8)
+    ax.annotate("", xy=(q.start[0] + 8 * np.cos(q.start[2]), q.start[1] + 8 * np.sin(q.start[2])),
+                xytext=q.start[:2], arrowprops=dict(arrowstyle="->", color="white", lw=1.5))
+    ax.plot(*q.target[:2], marker="*", color="yellow", mec="black", ms=14)
+
+
+def _legend(ax, result):
+    present = sorted({c.status for c in result.candidates}, key=list(STATUS_COLOURS).index)
+    handles = [Line2D([], [], color=STATUS_COLOURS[s], label=f"{s} ({sum(c.status == s for c in result.candidates)})")
+               for s in present]
+    if result.selected is not None:
+        handles.append(Line2D([], [], color=SELECTED_COLOUR, lw=2.6, label="selected"))
+    handles += [Line2D([], [], color="#ff66cc", ls="--", label="C-space (Avoid + D_c)"),
+                Line2D([], [], marker="o", color="white", mec="black", ls="", label="entry"),
+                Line2D([], [], marker="*", color="yellow", mec="black", ms=12, ls="", label="target")]
+    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+
+
+def plan_figure(result, riskmap, field_, path, title="") -> None:
+    """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max."""
+    fig, (ax_map, ax_k) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.1, 1]})
+    draw_map(ax_map, riskmap, field_, _window(result))
+    draw_candidates(ax_map, result)
+    _legend(ax_map, result)
+    ax_map.set_title(title or "candidates and selected path")
+    kmax = result.query.kappa_max
+    for c in result.candidates:
+        if c.path is not None:
+            smp = c.path.sample(1.0)
+            ax_k.plot(smp.s, smp.kappa, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.7)
+    chosen = result.selected_candidate
+    if chosen is not None:
+        smp = chosen.path.sample(0.5)
+        ax_k.plot(smp.s, smp.kappa, color="black", lw=2.2, label=f"selected (order {chosen.order})")
+    ax_k.axhline(kmax, color="k", ls="--", lw=1)
+    ax_k.axhline(-kmax, color="k", ls="--", lw=1, label="±kappa_max")
+    ax_k.set_ylim(-2.2 * kmax, 2.2 * kmax)
+    ax_k.set_xlabel("arc length s [mm]")
+    ax_k.set_ylabel("curvature kappa [1/mm]")
+    ax_k.set_title("curvature along each candidate")
+    ax_k.legend(loc="lower left", fontsize=8)
+    ax_k.grid(alpha=0.3)
+    save_figure(fig, path)
+
+
+def weights_figure(results, riskmap, field_, path) -> None:
+    """The paper's Fig. 6: the selected path under three weightings, side by side."""
+    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 5.4))
+    for ax, (label, result) in zip(np.atleast_1d(axes), results):
+        draw_map(ax, riskmap, field_, _window(result))
+        draw_candidates(ax, result)
+        chosen = result.selected_candidate
+        detail = "none feasible" if chosen is None else (
+            f"L {chosen.length:.1f} mm, clearance {chosen.min_clearance_mm:.1f} mm, risk {chosen.risk:.1f}")
+        ax.set_title(f"{label}\n{detail}", fontsize=9)
+    save_figure(fig, path)

@@ -1,0 +1,107 @@
+"""The obstacle planner, the fan's feasibility labels and eq. 10 selection (paper III-B2, III-C)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner.costs import PenetrationCost, gaussian_window, inverse_distance_cost, window_cost
+from planner.cspace import build_clearance_field
+from planner.fan import PlanQuery, evaluate, plan, select
+from planner.riskmap import AVOID, RiskMap
+from tests.test_spiral import integrate_dop853
+
+# A 120 x 120 mm map, Accessible with a band of Common rows, and an Avoid disk of radius 8 mm at
+# (60, 60) lying on the straight line from the start to the target.
+rows, cols = np.mgrid[0:120, 0:120]
+LEVELS = np.zeros((120, 120), np.uint8)
+LEVELS[(rows >= 20) & (rows < 50)] = 51  # y in (70, 100] is Common: a risk term to trade
+LEVELS[(cols + 0.5 - 60) ** 2 + (120 - rows - 0.5 - 60) ** 2 <= 64] = AVOID
+DISK_MAP = RiskMap(levels=LEVELS)
+FIELD = build_clearance_field(DISK_MAP, 4.0)
+QUERY = PlanQuery(start=(15.0, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0),
+                  thetas=tuple(np.linspace(-0.6, 0.6, 25)), kappa_max=0.03, dkappa_max=0.003,
+                  clearance_mm=4.0, method="sting", max_order=6)
+
+
+@pytest.fixture(scope="module")
+def sting_plan():
+    return plan(QUERY, DISK_MAP, FIELD)
+
+
+def test_every_cubic_collides_with_the_disk_but_the_obstacle_cost_finds_feasible_paths(sting_plan):
+    cubic = plan(dataclasses.replace(QUERY, method="cubic"), DISK_MAP, FIELD)
+    assert all("collision" in c.violations for c in cubic.candidates)
+    rescued = [c for c in sting_plan.candidates if c.status == "feasible"]
+    assert len(rescued) >= 5 and all(c.stage == "penetration" and c.order >= 4 for c in rescued)
+
+
+def test_feasible_candidates_meet_every_constraint_checked_independently(sting_plan):
+    for c in sting_plan.candidates:
+        if c.status != "feasible":
+            continue
+        end = integrate_dop853(c.path.start, c.path.coeffs, c.path.length)
+        assert np.hypot(end[0] - 105.0, end[1] - 62.0) <= 1e-9
+        assert abs(end[2] - c.theta_T) <= 1e-9 and abs(end[3]) <= 1e-12
+        dense = c.path.sample(0.05)
+        assert np.abs(dense.kappa).max() <= QUERY.kappa_max
+        assert np.abs(dense.dkappa_ds).max() <= QUERY.dkappa_max
+        true_clearance = np.hypot(dense.x - 60.0, dense.y - 60.0).min() - 7.5  # to the outer Avoid centres
+        assert c.min_clearance_mm >= 4.0 and true_clearance >= 4.0 - 0.1
+
+
+def test_status_labels_agree_with_the_metrics(sting_plan):
+    for c in sting_plan.candidates:
+        violations, metrics = evaluate(c.path, DISK_MAP, FIELD, QUERY)
+        assert violations == c.violations
+        assert (c.status == "feasible") == (not violations)
+        assert ("curvature" in violations) == (metrics["max_abs_kappa"] > QUERY.kappa_max)
+
+
+@pytest.mark.parametrize("weights, key, best", [
+    ((1.0, 0.0, 0.0), "length", min),
+    ((0.0, 1.0, 0.0), "min_clearance_mm", max),
+    ((0.0, 0.0, 1.0), "risk", min),
+])
+def test_eq10_extreme_weights_pick_shortest_clearest_and_least_risky(sting_plan, weights, key, best):
+    candidates, chosen = select(sting_plan.candidates, weights)
+    feasible = [c for c in candidates if c.status == "feasible"]
+    assert getattr(candidates[chosen], key) == best(getattr(c, key) for c in feasible)
+    assert all(c.cost is None for c in candidates if c.status != "feasible")
+    assert candidates[chosen].cost == min(c.cost for c in feasible)
+
+
+def test_no_feasible_candidate_gives_no_selection_and_a_reason():
+    tight = dataclasses.replace(QUERY, kappa_max=0.004, method="cubic")
+    result = plan(tight, DISK_MAP, FIELD)
+    assert result.selected is None
+    assert "collision" in result.failure_summary() and "of 25" in result.failure_summary()
+
+
+def test_the_papers_window_cost_is_flat_deep_inside_a_large_obstacle():
+    levels = np.zeros((100, 100), np.uint8)
+    levels[20:80, 20:80] = AVOID  # 60 mm block
+    m = RiskMap(levels=levels)
+    field_ = build_clearance_field(m, 4.0)
+    l_new = window_cost(field_)
+    pen = PenetrationCost(field_)
+    x, y = np.array([45.0, 50.0]), np.array([50.0, 50.0])  # deep inside
+    _, gx, gy = l_new.integrand(x, y)
+    assert np.allclose([gx, gy], 0.0)  # no direction out: the paper's cost cannot escape
+    _, px, _ = pen.integrand(x, y)
+    assert px[0] > 0  # penetration cost still points out (towards x = 20 is downhill)
+    f_far, _, _ = l_new.integrand(np.array([2.0]), np.array([98.0]))  # window reaches past the edge
+    assert f_far[0] > 0  # near the map edge: the outside counts as obstacle
+
+
+def test_window_is_a_normalised_gaussian_and_thompson_sums_components():
+    g = gaussian_window(4, 2.0)
+    assert g.shape == (9, 9) and g.sum() == pytest.approx(1.0) and g[4, 4] == g.max()
+    levels = np.zeros((60, 60), np.uint8)
+    levels[10, 10] = levels[50, 50] = AVOID
+    m = RiskMap(levels=levels)
+    tk = inverse_distance_cost(m.avoid, m.grid, lam=1.0)
+    x, y = m.grid.pixel_centre(30, 30)
+    d1 = np.hypot(x - 10.5, y - (60 - 10.5))
+    d2 = np.hypot(x - 50.5, y - (60 - 50.5))
+    assert tk.integrand(np.array([x]), np.array([y]))[0][0] == pytest.approx(1 / d1 + 1 / d2)

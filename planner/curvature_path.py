@@ -19,6 +19,22 @@ GL_U = (_t + 1) / 2  # nodes on [0, 1]
 GL_W = _w / 2  # weights on [0, 1]
 
 
+def polyval(coeffs, s):
+    """sum_i coeffs[i] s^i by Horner's rule (numpy.polynomial's version is slower for the tiny
+    polynomials here)."""
+    s = np.asarray(s, float)
+    out = np.full(s.shape, float(coeffs[-1]))
+    for c in coeffs[-2::-1]:
+        out = out * s + c
+    return out
+
+
+def polyder(coeffs) -> np.ndarray:
+    """Power-basis coefficients of the derivative (one shorter; [0.] for a constant)."""
+    coeffs = np.asarray(coeffs, float)
+    return coeffs[1:] * np.arange(1, len(coeffs)) if len(coeffs) > 1 else np.zeros(1)
+
+
 def theta_coeffs(theta0, coeffs):
     """Power-basis coefficients of theta(s): [theta0, c0, c1/2, c2/3, ...] (batched)."""
     coeffs = np.asarray(coeffs, float)
@@ -96,10 +112,10 @@ class CurvaturePath:
         return len(self.coeffs) - 1
 
     def kappa(self, s) -> np.ndarray:
-        return np.polynomial.polynomial.polyval(s, self.coeffs)
+        return polyval(self.coeffs, s)
 
     def theta(self, s) -> np.ndarray:
-        return np.polynomial.polynomial.polyval(s, theta_coeffs(self.start[2], self.coeffs))
+        return polyval(theta_coeffs(self.start[2], self.coeffs), s)
 
     def end_state(self) -> np.ndarray:
         """(x, y, theta, kappa) at s = S."""
@@ -120,22 +136,19 @@ class CurvaturePath:
         dy = (np.sin(th) @ w) * h / 2
         x = self.start[0] + np.concatenate([[0.0], np.cumsum(dx)])
         y = self.start[1] + np.concatenate([[0.0], np.cumsum(dy)])
-        dkappa = np.polynomial.polynomial.polyder(self.coeffs)
-        return PathSamples(s, x, y, self.theta(s), self.kappa(s),
-                           np.polynomial.polynomial.polyval(s, dkappa))
+        return PathSamples(s, x, y, self.theta(s), self.kappa(s), polyval(polyder(self.coeffs), s))
 
     def curvature_bounds(self) -> tuple[float, float]:
         """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""
-        d1 = np.polynomial.polynomial.polyder(self.coeffs)
-        return (_max_abs_on(self.coeffs, self.length), _max_abs_on(d1, self.length))
+        return (_max_abs_on(self.coeffs, self.length), _max_abs_on(polyder(self.coeffs), self.length))
 
 
 def _max_abs_on(poly: np.ndarray, length: float) -> float:
     """max |p(s)| for s in [0, length]: at an end or at a real root of p' inside."""
     candidates = [0.0, length]
-    deriv = np.polynomial.polynomial.polyder(poly)
-    if len(deriv) and np.any(deriv != 0):
+    deriv = polyder(poly)
+    if np.any(deriv != 0):
         roots = np.polynomial.polynomial.polyroots(np.trim_zeros(deriv, "b"))
         real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
         candidates.extend(real[(real > 0) & (real < length)])
-    return float(np.max(np.abs(np.polynomial.polynomial.polyval(np.array(candidates), poly))))
+    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))

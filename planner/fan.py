@@ -5,8 +5,9 @@ Methods, for candidates whose cubic is infeasible:
   cubic     none: the cubic fan only.
   paper     quartic minimising L_new (eq. 7-9), for cubics that collide; bounds checked after.
   thompson  quartic minimising Thompson and Kagami's L (eq. 6), likewise.
-  sting     orders 4 .. max_order in turn, minimising the penetration cost with |kappa| and
-            |dkappa/ds| as constraints inside the optimisation, for every infeasible cubic.
+  sting     order 4, then max_order (which contains every order between), minimising the
+            penetration cost with |kappa| and |dkappa/ds| as constraints inside the optimisation,
+            for every infeasible cubic within DEFORM_SCREEN of the curvature bounds.
 """
 
 import time
@@ -26,7 +27,7 @@ VIOLATIONS = ("curvature", "curvature_rate", "collision")  # status precedence
 CLEARANCE_SPACING_MM = 0.25
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
 # on the bundled scenarios no cubic beyond 1.15x was ever made feasible, and each try costs
-# four constrained optimisations.
+# two constrained optimisations.
 DEFORM_SCREEN = 1.5
 
 
@@ -137,7 +138,7 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
     goal = Goal(query.start, (query.target[0], query.target[1], cand.theta_T, cand.kappa_T),
                 query.kappa_max, query.dkappa_max)
     if query.method == "sting":
-        orders, constrain = list(range(4, query.max_order + 1)), True
+        orders, constrain = sorted({4, query.max_order}), True
     else:
         orders, constrain = [4], False
     best, init = cand, cand.path

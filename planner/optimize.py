@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.curvature_path import CurvaturePath, end_state_and_jacobian, theta_coeffs
+from planner.curvature_path import CurvaturePath, end_state_and_jacobian, polyder, polyval, theta_coeffs
 from planner.spiral import wrap_angle
 
 _GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
@@ -53,7 +53,7 @@ def points_and_jacobian(start, coeffs, S, n_intervals):
     s_nodes = S * (u[:-1, None] + h * (_GL3_T + 1) / 2)  # (M, 3)
     wq = S * h / 2 * _GL3_W
     th_poly = theta_coeffs(start[2], coeffs)
-    theta = np.polynomial.polynomial.polyval(s_nodes, th_poly)
+    theta = polyval(th_poly, s_nodes)
     cos_w, sin_w = np.cos(theta) * wq, np.sin(theta) * wq
     k = np.arange(1, n1)
     P = s_nodes[..., None] ** (k + 1) / (k + 1)  # d theta(s) / d c_k, (M, 3, n)
@@ -65,7 +65,7 @@ def points_and_jacobian(start, coeffs, S, n_intervals):
     y = start[1] + cumulate(sin_w.sum(axis=1))
     dx_dc = cumulate(-(sin_w[..., None] * P).sum(axis=1))
     dy_dc = cumulate((cos_w[..., None] * P).sum(axis=1))
-    theta_u = np.polynomial.polynomial.polyval(S * u, th_poly)
+    theta_u = polyval(th_poly, S * u)
     dx_dp = np.column_stack([dx_dc, u * np.cos(theta_u)])  # a point at s = S u moves along the path
     dy_dp = np.column_stack([dy_dc, u * np.sin(theta_u)])
     return u, x, y, dx_dp, dy_dp
@@ -88,13 +88,25 @@ def _curvature_rows(coeffs, S, u):
     n1 = len(coeffs)
     s = S * u
     k = np.arange(1, n1)
-    d1 = np.polynomial.polynomial.polyder(coeffs)
-    d2 = np.polynomial.polynomial.polyder(d1)
-    pv = np.polynomial.polynomial.polyval
-    kap, dkap = pv(s, coeffs), pv(s, d1)
+    d1 = polyder(coeffs)
+    kap, dkap = polyval(coeffs, s), polyval(d1, s)
     dkap_dp = np.column_stack([s[:, None] ** k, u * dkap])
-    ddkap_dp = np.column_stack([k * s[:, None] ** (k - 1), u * pv(s, d2)])
+    ddkap_dp = np.column_stack([k * s[:, None] ** (k - 1), u * polyval(polyder(d1), s)])
     return kap, dkap, dkap_dp, ddkap_dp
+
+
+def _last_point_memo(fn):
+    """Cache fn(z) for the last z: SLSQP asks for a constraint's value and Jacobian separately."""
+    last = {}
+
+    def wrapped(z):
+        key = z.tobytes()
+        if key not in last:
+            last.clear()
+            last[key] = fn(z)
+        return last[key]
+
+    return wrapped
 
 
 def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrain_curvature: bool,
@@ -107,15 +119,15 @@ def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrai
     coeffs0 = np.zeros(order + 1)
     coeffs0[: len(init.coeffs)] = init.coeffs
     kpow = np.arange(2, order + 2)  # c_k scaled by L^(k+1), k = 1 .. n
-    to_p = np.r_[1.0 / L**kpow, L]  # dp/dz (diagonal)
-    z0 = np.r_[coeffs0[1:] / to_p[:-1], init.length / L]
+    to_p = np.append(1.0 / L**kpow, L)  # dp/dz (diagonal)
+    z0 = np.append(coeffs0[1:] / to_p[:-1], init.length / L)
     n_intervals = max(32, int(np.ceil(init.length / spacing_mm)))
     u_check = np.linspace(0.0, 1.0, 41)
     kappa_lim, dkappa_lim = BOUND_MARGIN * goal.kappa_max, BOUND_MARGIN * goal.dkappa_max
     row_scale = np.array([1 / L, 1 / L, 1.0, L])  # dx/L, dy/L, dtheta, L dkappa
 
     def unpack(z):
-        return np.r_[start[3], z[:-1] * to_p[:-1]], z[-1] * L
+        return np.concatenate([start[3:4], z[:-1] * to_p[:-1]]), z[-1] * L
 
     cost0 = max(path_cost(start[:3], coeffs0, init.length, cost, n_intervals)[0], 1e-12)
 
@@ -124,6 +136,7 @@ def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrai
         value, grad = path_cost(start[:3], coeffs, S, cost, n_intervals)
         return value / cost0, grad * to_p / cost0
 
+    @_last_point_memo
     def end_residual(z):
         coeffs, S = unpack(z)
         end, J = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
@@ -133,19 +146,19 @@ def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrai
 
     constraints = [{"type": "eq", "fun": lambda z: end_residual(z)[0], "jac": lambda z: end_residual(z)[1]}]
     if constrain_curvature:
-        def bounds_fun(z):
+        @_last_point_memo
+        def curvature_bounds(z):  # (value, Jacobian) of the scaled margins, all >= 0 when feasible
             coeffs, S = unpack(z)
-            kap, dkap, _, _ = _curvature_rows(coeffs, S, u_check)
-            return np.r_[kappa_lim - kap, kappa_lim + kap, dkappa_lim - dkap, dkappa_lim + dkap] / np.r_[
-                np.full(2 * len(u_check), goal.kappa_max), np.full(2 * len(u_check), goal.dkappa_max)]
+            kap, dkap, dk, ddk = _curvature_rows(coeffs, S, u_check)
+            k, dk_max = kap / goal.kappa_max, dkap / goal.dkappa_max
+            klim, dlim = kappa_lim / goal.kappa_max, dkappa_lim / goal.dkappa_max
+            value = np.concatenate([klim - k, klim + k, dlim - dk_max, dlim + dk_max])
+            jac = np.vstack([-dk / goal.kappa_max, dk / goal.kappa_max,
+                             -ddk / goal.dkappa_max, ddk / goal.dkappa_max]) * to_p
+            return value, jac
 
-        def bounds_jac(z):
-            coeffs, S = unpack(z)
-            _, _, dk, ddk = _curvature_rows(coeffs, S, u_check)
-            return np.vstack([-dk / goal.kappa_max, dk / goal.kappa_max,
-                              -ddk / goal.dkappa_max, ddk / goal.dkappa_max]) * to_p
-
-        constraints.append({"type": "ineq", "fun": bounds_fun, "jac": bounds_jac})
+        constraints.append({"type": "ineq", "fun": lambda z: curvature_bounds(z)[0],
+                            "jac": lambda z: curvature_bounds(z)[1]})
     bounds = [(None, None)] * order + [(0.3, 20.0)]  # S between 0.3 and 20 chords
     with np.errstate(all="ignore"):
         sol = minimize(objective, z0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints,
@@ -176,8 +189,7 @@ def _polish(start, target, coeffs, S, steps=8):
         r[2] = wrap_angle(r[2])
         if np.abs(r[:2]).max() <= 1e-10 and abs(r[2]) <= 1e-11 and abs(r[3]) <= 1e-13:
             return coeffs, S, True
-        col = S ** -np.arange(1, len(coeffs))  # scale c_k by S^-k, as in the cubic solver
-        col = np.r_[col, 1.0]
+        col = np.append(S ** -np.arange(1.0, len(coeffs)), 1.0)  # scale c_k by S^-k, as in the cubic solver
         dq = np.linalg.lstsq(J[0] * col, -r, rcond=None)[0]
         coeffs[1:] += dq[:-1] * col[:-1]
         S += dq[-1]

@@ -13,11 +13,14 @@ PAPER_START = (60.0, 60.0, np.pi / 4, 0.008)
 
 
 def integrate_dop853(start, coeffs, length):
-    """End posture (x, y, theta, kappa) of the path by scipy's DOP853 at rtol 1e-12."""
+    """End posture (x, y, theta, kappa) of the path by scipy's DOP853 at rtol 1e-12. The step is
+    capped at 2 mm: on nearly straight paths DOP853's error estimate lets it take steps that
+    leave 1e-9 mm of error (checked against a 30-digit mpmath quadrature)."""
     def rhs(s, q):
         return [np.cos(q[2]), np.sin(q[2]), np.polynomial.polynomial.polyval(s, coeffs)]
 
-    sol = solve_ivp(rhs, (0.0, length), list(start[:3]), method="DOP853", rtol=1e-12, atol=1e-12)
+    sol = solve_ivp(rhs, (0.0, length), list(start[:3]), method="DOP853", rtol=1e-12, atol=1e-12,
+                    max_step=2.0)
     x, y, theta = sol.y[:, -1]
     return np.array([x, y, theta, np.polynomial.polynomial.polyval(length, coeffs)])
 

@@ -22,6 +22,11 @@ GL_W = _w / 2  # weights on [0, 1]
 def polyval(coeffs, s):
     """sum_i coeffs[i] s^i by Horner's rule (numpy.polynomial's version is slower for the tiny
     polynomials here)."""
+    if isinstance(s, float):  # the controllers evaluate one point at a time
+        out = float(coeffs[-1])
+        for c in coeffs[-2::-1]:
+            out = out * s + c
+        return out
     s = np.asarray(s, float)
     out = np.full(s.shape, float(coeffs[-1]))
     for c in coeffs[-2::-1]:

@@ -24,6 +24,7 @@ class ProbeModel:
     offset_max_mm: float
     offset_rate_max_mm_s: float
     speed_mm_s: float  # nominal insertion speed
+    gain_uncertainty: float  # |relative error| of k_offset in tissue that control must cover
 
     @property
     def clearance_mm(self) -> float:
@@ -52,8 +53,8 @@ def load_probe(path) -> ProbeModel:
         value = data.get(key)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"{path}: {key} must be a number, got {value!r}")
-        if not math.isfinite(value) or value <= 0:
-            raise InputError(f"{path}: {key} must be positive and finite, got {value!r}")
+        if not math.isfinite(value) or value <= 0 or (key == "gain_uncertainty" and value >= 1):
+            raise InputError(f"{path}: {key} must be positive and finite (gain_uncertainty below 1), got {value!r}")
         if key not in sources:
             raise InputError(f"{path}: {key} has no entry in [sources] (a citation or \"assumed\")")
         data[key] = float(value)

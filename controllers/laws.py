@@ -1,0 +1,141 @@
+"""Path-tracking control laws for the STING tip, as plain code (no Drake).
+
+Each law maps the Frenet errors to a curvature command [1/mm]; `offset_rate_command` turns that
+into the segment-offset rate the probe takes, within its limits. Gains are stated in the arc-length
+domain: a closed-loop spatial bandwidth omega [rad/mm] means errors decay over about 1/omega mm of
+insertion, whatever the insertion speed.
+
+Curvature safety: the tissue's true offset-to-curvature gain is k_offset (1 + eps) with |eps| <=
+gain_uncertainty, so the command is clipped at kappa_max / (1 + gain_uncertainty) in the nominal
+model: the true curvature then never exceeds kappa_max. The price is that in the softest tissue
+only kappa_max (1 - u)/(1 + u) is reachable; plans must leave that margin (see the README).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.reference import FrenetError
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    """What the controller knows of the probe: nominal gain k_offset [1/mm per mm of offset],
+    offset limit [mm], offset-rate limit [mm/s], insertion speed [mm/s], the curvature bound
+    kappa_max [1/mm] and the gain uncertainty the clip must cover."""
+
+    k_offset: float
+    offset_max: float
+    offset_rate_max: float
+    speed: float
+    kappa_max: float
+    gain_uncertainty: float
+    time_constant_s: float = 0.5  # offset servo: errors in offset decay with this time constant
+
+    @property
+    def kappa_command_max(self) -> float:
+        """Largest nominal curvature command: kappa_max / (1 + gain_uncertainty), and no more than
+        the offset range allows."""
+        return min(self.kappa_max / (1 + self.gain_uncertainty), self.k_offset * self.offset_max)
+
+
+def offset_rate_command(kappa_cmd: float, dkappa_ff: float, offset: float, act: ActuatorModel) -> float:
+    """Offset rate [mm/s] that servoes the offset to kappa_cmd / k_offset: the feedforward rate
+    v dkappa/ds / k_offset plus the offset error over the servo time constant, saturated."""
+    target = _clamp(kappa_cmd, act.kappa_command_max) / act.k_offset
+    rate = act.speed * dkappa_ff / act.k_offset + (target - offset) / act.time_constant_s
+    return _clamp(rate, act.offset_rate_max)
+
+
+def _clamp(value: float, limit: float) -> float:
+    """value held to [-limit, limit] (np.clip is slow on Python scalars)."""
+    return min(max(float(value), -limit), limit)
+
+
+@dataclass
+class LawState:
+    """Memory of a law between samples: path progress hint [mm] and the error integral [mm²]."""
+
+    s: float = 0.0
+    integral: float = 0.0
+
+
+def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float) -> None:
+    """Anti-windup by conditional integration: the integral stops while the command is clipped."""
+    if not saturated:
+        state.integral = _clamp(state.integral + e_y * ds, limit)
+
+
+@dataclass(frozen=True)
+class Feedforward:
+    """The planned kappa(s) at the projected progress, nothing else: the open-loop reference."""
+
+    name: str = "feedforward"
+
+    def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
+        return err.kappa_ref
+
+    def gains(self) -> dict:
+        return {}
+
+
+@dataclass(frozen=True)
+class FrenetPI:
+    """kappa = kappa_ref - k_theta e_theta - k_y e_y - k_i int e_y ds: the linearised kinematics
+    de_y/ds = e_theta, de_theta/ds = kappa - kappa_ref get a triple pole at -omega [rad/mm]
+    (k_theta = 3 omega, k_y = 3 omega², k_i = omega³); the integral removes the offset a tissue
+    gain error leaves, with anti-windup."""
+
+    omega: float = 0.05
+    name: str = "pi"
+
+    def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
+        w = self.omega
+        kappa = err.kappa_ref - 3 * w * err.e_theta - 3 * w * w * err.e_y - w**3 * state.integral
+        saturated = abs(kappa) >= act.kappa_command_max
+        _integrate(state, err.e_y, ds, saturated, limit=act.kappa_command_max / w**3)
+        return kappa
+
+    def gains(self) -> dict:
+        w = self.omega
+        return {"omega_rad_per_mm": w, "k_theta": 3 * w, "k_y": 3 * w * w, "k_i": w**3}
+
+
+@dataclass(frozen=True)
+class ChainedForm:
+    """Samson's path-following law in chained form (the family used on STING by Ko, Frasson and
+    Rodriguez y Baena, T-RO 2011): z2 = e_y, z3 = (1 - kappa_ref e_y) tan e_theta, with
+    dz2/ds = z3 and dz3/ds = w2; w2 = -k2 z2 - k3 z3 - k_i int z2 ds, mapped back exactly to the
+    curvature. Gains from a triple pole at -omega [rad/mm]."""
+
+    omega: float = 0.05
+    name: str = "chained"
+
+    def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
+        w = self.omega
+        kr, dkr, ey, et = err.kappa_ref, err.dkappa_ref, err.e_y, err.e_theta
+        one = 1.0 - kr * ey
+        z3 = one * np.tan(et)
+        w2 = -3 * w * w * ey - 3 * w * z3 - w**3 * state.integral  # per unit of s-progress
+        # dz3/ds_path = -(dkr ey + kr tan(et) one) tan(et) + one sec²(et) (kappa one / cos(et) - kr)
+        cos2 = np.cos(et) ** 2
+        kappa = ((w2 + (dkr * ey + kr * np.tan(et) * one) * np.tan(et)) * cos2 / one + kr) * np.cos(et) / one
+        saturated = abs(kappa) >= act.kappa_command_max
+        _integrate(state, ey, ds, saturated, limit=act.kappa_command_max / w**3)
+        return float(kappa)
+
+    def gains(self) -> dict:
+        w = self.omega
+        return {"omega_rad_per_mm": w, "k2": 3 * w * w, "k3": 3 * w, "k_i": w**3}
+
+
+LAWS = {"feedforward": Feedforward, "pi": FrenetPI, "chained": ChainedForm}
+DEFAULT_LAW = "chained"
+
+
+def make_law(name: str, omega: float | None = None):
+    """A law by name (feedforward, pi, chained); `omega` [rad/mm] sets the feedback bandwidth."""
+    cls = LAWS[name]
+    return cls() if omega is None or cls is Feedforward else cls(omega=omega)
+
+

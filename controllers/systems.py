@@ -1,0 +1,49 @@
+"""Drake wrapper of the control laws: one periodic LeafSystem for any law in controllers.laws."""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from controllers.laws import ActuatorModel, LawState, offset_rate_command
+from controllers.reference import PathReference
+
+
+class PathTrackingController(LeafSystem):
+    """Samples the tip pose and the offset every `period_s`, projects the tip onto the path and
+    commands an offset rate [mm/s] from `law`. Discrete state: (progress s [mm], error integral
+    [mm²], commanded rate [mm/s]); the command is held between samples."""
+
+    def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float):
+        super().__init__()
+        self.law, self.reference, self.actuator = law, reference, actuator
+        self._pose = self.DeclareVectorInputPort("tip_pose", 3)
+        self._offset = self.DeclareVectorInputPort("offset", 1)
+        self._state = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("progress", 1, self._calc_progress,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _update(self, context, discrete_state):
+        x, y, theta = self._pose.Eval(context)
+        offset = self._offset.Eval(context)[0]
+        s_prev, integral, _ = context.get_discrete_state(self._state).get_value()
+        err = self.reference.errors(x, y, theta, s_prev)
+        memory = LawState(s_prev, integral)
+        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
+        rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
+        discrete_state.get_mutable_vector(self._state).SetFromVector([err.s, memory.integral, rate])
+
+    def _calc_rate(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[2])
+
+    def _calc_progress(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[0])
+
+    def progress(self, context) -> float:
+        """Path progress [mm] in this system's context."""
+        return float(context.get_discrete_state(self._state).get_value()[0])
+
+
+def set_initial_progress(controller: PathTrackingController, context, s: float = 0.0) -> None:
+    context.get_mutable_discrete_state(0).SetFromVector(np.array([s, 0.0, 0.0]))

@@ -1,0 +1,128 @@
+"""The probe tip as a Drake system: a nonholonomic unicycle whose curvature is set by the
+segment offset (paper section II; Ko et al. 2011).
+
+World frame of `planner.frame`; mm, rad, s. State (x, y, theta, offset); input the commanded
+offset rate u [mm/s]:
+
+    dx/dt = v cos theta,   dy/dt = v sin theta,   dtheta/dt = v kappa,   d offset/dt = sat(u)
+    kappa = k_offset (1 + gain_error) offset + kappa_disturbance
+
+sat() clips u to +-offset_rate_max and, within reach of an end stop, to STOP_RATE times the travel
+left, so the offset slows exponentially into +-offset_max and never passes it (a hard switch to
+zero rate would be stepped over by the integrator).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+ProbeState = namedview("ProbeState", ["x", "y", "theta", "offset"])
+STOP_RATE = 20.0  # [1/s] end-stop: the last 0.1 mm (at 2 mm/s) of travel decays over 0.05 s
+
+
+@dataclass(frozen=True)
+class TipParams:
+    """Plant parameters: speed [mm/s], nominal gain k_offset [1/mm²], offset limit [mm],
+    offset-rate limit [mm/s]; tissue disturbances (all zero by default): relative gain error
+    eps (true gain k (1 + eps)) and an additive curvature disturbance [1/mm]."""
+
+    speed: float
+    k_offset: float
+    offset_max: float
+    offset_rate_max: float
+    gain_error: float = 0.0
+    kappa_disturbance: float = 0.0
+
+
+class ProbeTip(LeafSystem):
+    """The STING tip. Ports: input "offset_rate_command"; outputs "state", "tip_pose" (x, y,
+    theta), "offset" (the encoder), "curvature" (the true kappa), "offset_rate" (the applied,
+    saturated rate)."""
+
+    def __init__(self, params: TipParams):
+        super().__init__()
+        self.params = params
+        self.DeclareContinuousState(4)
+        self._command = self.DeclareVectorInputPort("offset_rate_command", 1)
+        xc = {self.xc_ticket()}
+        self.DeclareVectorOutputPort("state", 4, self._calc_state, prerequisites_of_calc=xc)
+        self.DeclareVectorOutputPort("tip_pose", 3, self._calc_pose, prerequisites_of_calc=xc)
+        self.DeclareVectorOutputPort("offset", 1, self._calc_offset, prerequisites_of_calc=xc)
+        self.DeclareVectorOutputPort("curvature", 1, self._calc_kappa, prerequisites_of_calc=xc)
+        self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
+                                     prerequisites_of_calc={self.xc_ticket(), self.all_input_ports_ticket()})
+
+    def curvature_of(self, offset: float) -> float:
+        """True curvature [1/mm] at an offset [mm] (held to the offset range)."""
+        p = self.params
+        held = min(max(offset, -p.offset_max), p.offset_max)
+        return p.k_offset * (1 + p.gain_error) * held + p.kappa_disturbance
+
+    def applied_rate(self, offset: float, command: float) -> float:
+        """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
+        p = self.params
+        u = min(max(float(command), -p.offset_rate_max), p.offset_rate_max)
+        if u > 0:
+            return min(u, STOP_RATE * (p.offset_max - offset))
+        return max(u, -STOP_RATE * (p.offset_max + offset))
+
+    def set_state(self, context, x, y, theta, offset):
+        context.SetContinuousState([x, y, theta, offset])
+
+    def _state(self, context):
+        return ProbeState(context.get_continuous_state_vector().CopyToVector())
+
+    def position(self, context) -> tuple[float, float]:
+        """Tip (x, y) [mm] in this system's context."""
+        v = context.get_continuous_state_vector()
+        return v.GetAtIndex(0), v.GetAtIndex(1)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        s = self._state(context)
+        v = self.params.speed
+        u = self.applied_rate(s.offset, self._command.Eval(context)[0])
+        derivatives.get_mutable_vector().SetFromVector(
+            [v * np.cos(s.theta), v * np.sin(s.theta), v * self.curvature_of(s.offset), u])
+
+    def _calc_state(self, context, output: BasicVector):
+        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+
+    def _calc_pose(self, context, output: BasicVector):
+        output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:3])
+
+    def _calc_offset(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._state(context).offset)
+
+    def _calc_kappa(self, context, output: BasicVector):
+        output.SetAtIndex(0, self.curvature_of(self._state(context).offset))
+
+    def _calc_rate(self, context, output: BasicVector):
+        s = self._state(context)
+        output.SetAtIndex(0, self.applied_rate(s.offset, self._command.Eval(context)[0]))
+
+
+class PoseSensor(LeafSystem):
+    """Electromagnetic tracking: samples the true tip pose every `period_s` and adds seeded
+    Gaussian noise (std `noise_mm` on x and y, `noise_rad` on theta). The noise sequence is drawn
+    once from `seed`, indexed by sample number, so a run is reproducible."""
+
+    def __init__(self, period_s: float, noise_mm: float, noise_rad: float, seed: int, n_samples: int):
+        super().__init__()
+        rng = np.random.default_rng(seed)
+        self._noise = rng.standard_normal((n_samples + 2, 3)) * [noise_mm, noise_mm, noise_rad]
+        self._period = period_s
+        self.DeclareVectorInputPort("true_pose", 3)
+        self._state = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._sample)
+        self.DeclareVectorOutputPort("measured_pose", 3, self._calc,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _sample(self, context, discrete_state):
+        k = min(int(round(context.get_time() / self._period)), len(self._noise) - 1)
+        pose = self.get_input_port(0).Eval(context) + self._noise[k]
+        discrete_state.get_mutable_vector(self._state).SetFromVector(pose)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value())

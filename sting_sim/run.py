@@ -1,0 +1,117 @@
+"""One closed-loop run: build the diagram, simulate until the tip reaches the target's arc length
+or leaves the map, and return the logged signals (world frame; mm, rad, s)."""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from controllers.laws import ActuatorModel, make_law
+from controllers.reference import PathReference
+from planner.curvature_path import CurvaturePath
+from planner.frame import Grid
+from planner.probe import ProbeModel
+from sting_sim.diagram import Disturbances, build_closed_loop
+from sting_sim.plant import TipParams
+
+DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
+TIME_MARGIN = 1.5  # the run may last this many times the nominal insertion time
+END_MARGIN_MM = 1e-6  # the run ends when the projected progress is within this of S
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How to run: controller name and bandwidth [rad/mm], insertion speed [mm/s], period [s]."""
+
+    controller: str = "chained"
+    omega: float | None = None
+    speed: float | None = None  # default: the probe's nominal speed
+    period_s: float = DEFAULT_PERIOD_S
+
+
+@dataclass(frozen=True)
+class SimLog:
+    """Signals at the controller period: true state, applied offset rate, true curvature, and the
+    measured pose when noise is on. `reason` says why the run ended."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    offset: np.ndarray
+    offset_rate: np.ndarray
+    kappa: np.ndarray
+    measured: np.ndarray | None
+    reason: str
+    wall_s: float
+
+
+def actuator_model(probe: ProbeModel, speed: float) -> ActuatorModel:
+    return ActuatorModel(k_offset=probe.k_offset_per_mm2, offset_max=probe.offset_max_mm,
+                         offset_rate_max=probe.offset_rate_max_mm_s, speed=speed,
+                         kappa_max=probe.kappa_max_per_mm, gain_uncertainty=probe.gain_uncertainty)
+
+
+def tip_params(probe: ProbeModel, speed: float, dist: Disturbances) -> TipParams:
+    return TipParams(speed=speed, k_offset=probe.k_offset_per_mm2, offset_max=probe.offset_max_mm,
+                     offset_rate_max=probe.offset_rate_max_mm_s, gain_error=dist.gain_error,
+                     kappa_disturbance=dist.kappa_disturbance)
+
+
+def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConfig = RunConfig(),
+             disturbances: Disturbances = Disturbances(), reference: PathReference | None = None) -> SimLog:
+    """Follow `path` from its start pose (plus the registration error) with the configured
+    controller, the offset starting at the planned start curvature."""
+    speed = config.speed or probe.speed_mm_s
+    reference = reference or PathReference(path)
+    duration = TIME_MARGIN * path.length / speed
+    law = make_law(config.controller, config.omega)
+    loop = build_closed_loop(reference, law, actuator_model(probe, speed), tip_params(probe, speed, disturbances),
+                             disturbances, config.period_s, duration)
+    simulator = Simulator(loop.diagram)
+    root = simulator.get_mutable_context()
+    x0, y0, th0 = path.start
+    ex, ey, eth = disturbances.initial_error
+    start = (x0 + ex, y0 + ey, th0 + eth)
+    plant_ctx = loop.plant.GetMyMutableContextFromRoot(root)
+    loop.plant.set_state(plant_ctx, *start, path.coeffs[0] / probe.k_offset_per_mm2)
+    if loop.sensor is not None:
+        loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.array(start))
+    ending = {}
+
+    width, height = grid.width_mm, grid.height_mm
+
+    def monitor(context):
+        if loop.controller.progress(loop.controller.GetMyContextFromRoot(context)) >= path.length - END_MARGIN_MM:
+            ending["reason"] = "reached the target's arc length"
+            return EventStatus.ReachedTermination(None, ending["reason"])
+        x, y = loop.plant.position(loop.plant.GetMyContextFromRoot(context))
+        if not (0.0 <= x < width and 0.0 <= y < height):
+            ending["reason"] = "left the map"
+            return EventStatus.ReachedTermination(None, ending["reason"])
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    # The command is constant between controller samples and the dynamics are smooth, so one
+    # fixed third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4).
+    integrator = simulator.get_mutable_integrator()
+    integrator.set_maximum_step_size(config.period_s)
+    integrator.set_fixed_step_mode(True)
+    t0 = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - t0
+    return _collect(loop, root, ending.get("reason", "time limit reached"), wall)
+
+
+def _collect(loop, root, reason, wall) -> SimLog:
+    def log(name):
+        return loop.loggers[name].FindLog(root)
+
+    state = log("state")
+    measured = log("measured_pose").data().T.copy() if "measured_pose" in loop.loggers else None
+    data = state.data()
+    return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
+                  offset=data[3].copy(), offset_rate=log("offset_rate").data()[0].copy(),
+                  kappa=log("curvature").data()[0].copy(), measured=measured, reason=reason, wall_s=wall)

@@ -41,6 +41,28 @@ def _cmd_plan(args) -> int:
     return plan_cmd.run(args)
 
 
+def _cmd_simulate(args) -> int:
+    from sting_sim import simulate_cmd
+
+    return simulate_cmd.run_simulate(args)
+
+
+def _cmd_demo(args) -> int:
+    from sting_sim import simulate_cmd
+
+    return simulate_cmd.run_demo(args)
+
+
+def _add_disturbance_options(p) -> None:
+    p.add_argument("--gain-error", type=float, default=0.0, metavar="E",
+                   help="tissue gain error: true curvature gain k (1 + E) (e.g. 0.2)")
+    p.add_argument("--kappa-disturbance", type=float, default=0.0, metavar="K", help="additive curvature [1/mm]")
+    p.add_argument("--noise-mm", type=float, default=0.0, metavar="S", help="tip position noise std [mm]")
+    p.add_argument("--noise-deg", type=float, default=0.0, metavar="S", help="tip heading noise std [deg]")
+    p.add_argument("--delay", type=float, default=0.0, metavar="S", help="actuation delay [s]")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
@@ -74,6 +96,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="obstacle method (default: the scenario's, else sting)")
     p.add_argument("--weights-figure", action="store_true", help="also write plan_weights.png (paper Fig. 6)")
     p.set_defaults(func=_cmd_plan)
+
+    p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",
+                       description="Simulate the probe following plan.json's selected path; write "
+                                   "sim.json, tracking.png and recording.html. Exit 0 if the run passed, "
+                                   "4 if it did not, 2 on bad input.")
+    p.add_argument("--plan", required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
+    p.add_argument("--controller", choices=["feedforward", "pi", "chained"], default="chained",
+                   help="tracking law (default: chained)")
+    p.add_argument("--omega", type=float, metavar="W", help="feedback bandwidth [rad/mm] (default 0.05)")
+    p.add_argument("--speed", type=float, metavar="V", help="insertion speed [mm/s] (default: the probe's)")
+    p.add_argument("--probe", metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    _add_disturbance_options(p)
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
+                       description="Plan data/scenarios/default.toml and follow it with the chained-form "
+                                   "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("riskmap", help="build a risk map from an MNI152 coronal slice (atlas extra)",
                        description="Build a six-level risk map from the MNI ICBM152 2009a template "

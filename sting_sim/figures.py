@@ -119,3 +119,35 @@ def weights_figure(results, riskmap, field_, path) -> None:
             f"L {chosen.length:.1f} mm, clearance {chosen.min_clearance_mm:.1f} mm, risk {chosen.risk:.1f}")
         ax.set_title(f"{label}\n{detail}", fontsize=9)
     save_figure(fig, path)
+
+
+def tracking_figure(log, reference, probe, speed, path, title="") -> None:
+    """tracking.png: lateral error, curvature against +-kappa_max, and offset rate against its
+    limit, along the insertion depth v t [mm]."""
+    depth = log.t * speed
+    lateral = reference.lateral_errors(log.x, log.y)
+    fig, (ax_e, ax_k, ax_r) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
+    ax_e.plot(depth, lateral, color="#1f77b4")
+    ax_e.axhline(probe.control_error_mm, color="#d62728", ls="--", lw=1, label="control-error budget")
+    ax_e.set_ylabel("lateral error [mm]")
+    ax_e.set_yscale("symlog", linthresh=1e-4)
+    ax_e.legend(loc="upper left", fontsize=8)
+    ax_e.set_title(title or "closed-loop tracking")
+    kmax = probe.kappa_max_per_mm
+    planned = reference.path.kappa(np.clip(depth, 0, reference.length))
+    ax_k.plot(depth, planned, color="0.5", lw=1.2, ls=":", label="planned kappa(s)")
+    ax_k.plot(depth, log.kappa, color="#2ca02c", lw=1.2, label="executed (true) kappa")
+    ax_k.axhline(kmax, color="k", ls="--", lw=1, label="±kappa_max")
+    ax_k.axhline(-kmax, color="k", ls="--", lw=1)
+    ax_k.set_ylabel("curvature [1/mm]")
+    ax_k.legend(loc="lower left", fontsize=8)
+    rmax = probe.offset_rate_max_mm_s
+    ax_r.plot(depth, log.offset_rate, color="#9467bd", lw=1)
+    ax_r.axhline(rmax, color="k", ls="--", lw=1, label="±offset-rate limit")
+    ax_r.axhline(-rmax, color="k", ls="--", lw=1)
+    ax_r.set_ylabel("offset rate [mm/s]")
+    ax_r.set_xlabel("insertion depth v t [mm]")
+    ax_r.legend(loc="lower left", fontsize=8)
+    for ax in (ax_e, ax_k, ax_r):
+        ax.grid(alpha=0.3)
+    save_figure(fig, path)

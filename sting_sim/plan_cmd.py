@@ -130,15 +130,21 @@ def _weight_variants(result, riskmap, field_):
     return variants
 
 
-def run(args) -> int:
+def plan_and_write(args, table: bool = True) -> PlanResult:
+    """Plan from the command line, print the table (or just the summary) and write the outputs."""
     scenario, riskmap, probe, field_, query = prepare(args)
     result = plan(query, riskmap, field_)
-    print(format_table(result))
+    if table:
+        print(format_table(result))
     print(summary(result))
     for path in write_outputs(result, riskmap, field_, probe, scenario, Path(args.out), args.weights_figure):
         print(f"wrote {path}")
+    return result
+
+
+def run(args) -> int:
+    result = plan_and_write(args)
     if result.selected is None:
         print(f"sting-sim: {result.failure_summary()}", file=sys.stderr)
         return NO_FEASIBLE_EXIT
     return 0
-

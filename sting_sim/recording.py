@@ -1,0 +1,116 @@
+"""Meshcat recording of a run: a top-down 2-D view saved as one self-contained HTML file.
+
+Scene (world frame of `planner.frame`, drawn in Meshcat's x-z plane so that the orthographic
+2-D mode looks straight at it): the risk map as an unlit textured quad in its true grey levels,
+the configuration-space outline, every candidate coloured by status, the selected path, and the
+probe tip animated along the executed path with the inserted body (probe diameter wide) growing
+behind it. Drake's Meshcat tone-maps materials by default, which shifts greys (255 shows as
+226), so the map's material has tone mapping switched off.
+"""
+
+import logging
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatParams, Mesh, Rgba, Sphere
+from pydrake.math import RigidTransform
+
+from planner.io import atomic_write_bytes
+
+TEXTURE_UPSCALE = 4  # nearest-neighbour, so pixel edges stay sharp when the texture is filtered
+BODY_SEGMENTS = 120
+PLAYBACK_SPEEDUP = 10.0  # the animation plays ten times faster than the insertion
+FPS = 30
+DEPTH = {"map": 0.0, "cspace": -0.1, "candidates": -0.2, "body": -0.3, "selected": -0.4, "tip": -2.5}
+STATUS_RGBA = {"feasible": Rgba(0.17, 0.63, 0.17, 1), "curvature": Rgba(1.0, 0.5, 0.05, 1),
+               "curvature_rate": Rgba(0.9, 0.76, 0.0, 1), "collision": Rgba(0.84, 0.15, 0.16, 1),
+               "no_convergence": Rgba(0.5, 0.5, 0.5, 1)}
+
+
+def _xz(x, y, depth):
+    """World (x, y) [mm] to Meshcat points (3, N): x -> X, y -> Z, depth on Y (towards the camera)."""
+    return np.vstack([x, np.full(len(x), depth), y]).astype(float).copy(order="F")
+
+
+def _ribbon(x, y, width, depth):
+    """Triangle strip of `width` [mm] along a polyline: (vertices 3xN, faces 3xM)."""
+    dx, dy = np.gradient(x), np.gradient(y)
+    norm = np.hypot(dx, dy) + 1e-12
+    nx, ny = -dy / norm * width / 2, dx / norm * width / 2
+    left, right = _xz(x + nx, y + ny, depth), _xz(x - nx, y - ny, depth)
+    verts = np.empty((3, 2 * len(x)))
+    verts[:, 0::2], verts[:, 1::2] = left, right
+    k = np.arange(len(x) - 1) * 2
+    faces = np.hstack([np.vstack([k, k + 1, k + 2]), np.vstack([k + 1, k + 3, k + 2])]).astype(np.int32)
+    return verts.copy(order="F"), faces.copy(order="F")
+
+
+def _add_map(meshcat, riskmap, folder: Path):
+    levels = cv2.resize(riskmap.levels, None, fx=TEXTURE_UPSCALE, fy=TEXTURE_UPSCALE, interpolation=cv2.INTER_NEAREST)
+    cv2.imwrite(str(folder / "map.png"), levels)
+    (folder / "map.mtl").write_text("newmtl map\nKa 0 0 0\nKd 0 0 0\nKs 0 0 0\nKe 1 1 1\nillum 0\nmap_Ke map.png\n")
+    w, h = riskmap.grid.width_mm, riskmap.grid.height_mm
+    (folder / "map.obj").write_text(
+        f"mtllib map.mtl\nv 0 0 0\nv {w} 0 0\nv {w} 0 {h}\nv 0 0 {h}\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+        "vn 0 -1 0\nusemtl map\nf 1/1/1 2/2/1 3/3/1\nf 1/1/1 3/3/1 4/4/1\n")
+    meshcat.SetObject("/map", Mesh(str(folder / "map.obj")))  # emissive texture: unlit
+    meshcat.SetProperty("/map/<object>", "material.toneMapped", False)
+    meshcat.SetProperty("/map/<object>", "material.needsUpdate", True)
+
+
+def _add_cspace_outline(meshcat, field_):
+    contours, _ = cv2.findContours(field_.cspace.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+    for i, c in enumerate(contours):
+        c = np.vstack([c[:, 0, :], c[:1, 0, :]])
+        x, y = field_.grid.pixel_centre(c[:, 1], c[:, 0])
+        meshcat.SetLine(f"/cspace/{i}", _xz(x, y, DEPTH["cspace"]), 2.0, Rgba(1.0, 0.4, 0.8, 1))
+
+
+def write_recording(html_path, riskmap, field_, candidates, selected, log, probe_diameter_mm, window):
+    """Build the scene and the animation and save Meshcat's StaticHtml() atomically.
+
+    candidates: [(status, x, y)] in mm; selected: (x, y) of the selected path or None;
+    log: a SimLog; window: (x0, x1, y0, y1) [mm] shown by the orthographic camera."""
+    params = MeshcatParams()
+    params.port = 0  # any free port, so runs can share a machine
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)  # Meshcat announces its (unused) server at INFO level
+    meshcat = Meshcat(params)
+    drake_log.setLevel(level)
+    with tempfile.TemporaryDirectory() as tmp:
+        _add_map(meshcat, riskmap, Path(tmp))
+        _add_cspace_outline(meshcat, field_)
+        for i, (status, x, y) in enumerate(candidates):
+            meshcat.SetLine(f"/candidates/{i}", _xz(x, y, DEPTH["candidates"]), 1.5, STATUS_RGBA[status])
+        if selected is not None:
+            v, f = _ribbon(*selected, 0.8, DEPTH["selected"])
+            meshcat.SetTriangleMesh("/selected", v, f, Rgba(0.0, 0.9, 1.0, 1))
+        _animate(meshcat, log, probe_diameter_mm)
+        x0, x1, y0, y1 = window
+        meshcat.Set2dRenderMode(RigidTransform([0.0, -100.0, 0.0]), x0, x1, y0, y1)
+        html = meshcat.StaticHtml()
+    atomic_write_bytes(html_path, html.encode())
+
+
+def _animate(meshcat, log, probe_diameter_mm):
+    """The tip moves along the executed path; the inserted body appears behind it."""
+    meshcat.SetObject("/tip", Sphere(probe_diameter_mm / 2), Rgba(1.0, 0.15, 0.15, 1))
+    bounds = np.linspace(0, len(log.t) - 1, BODY_SEGMENTS + 1).astype(int)
+    for j in range(BODY_SEGMENTS):
+        a, b = bounds[j], bounds[j + 1] + 1
+        v, f = _ribbon(log.x[a:b], log.y[a:b], probe_diameter_mm, DEPTH["body"])
+        meshcat.SetTriangleMesh(f"/body/{j}", v, f, Rgba(1.0, 0.55, 0.1, 0.55))
+    meshcat.StartRecording(FPS, False)
+    duration = log.t[-1] / PLAYBACK_SPEEDUP
+    for j in range(BODY_SEGMENTS):
+        meshcat.SetProperty(f"/body/{j}", "visible", False, 0.0)
+        meshcat.SetProperty(f"/body/{j}", "visible", True, log.t[bounds[j + 1]] / PLAYBACK_SPEEDUP)
+    for t in np.arange(0.0, duration + 1.0 / FPS, 1.0 / FPS):
+        k = min(int(np.searchsorted(log.t, t * PLAYBACK_SPEEDUP)), len(log.t) - 1)
+        X = RigidTransform([log.x[k], DEPTH["tip"], log.y[k]])
+        meshcat.SetTransform("/tip", X, t)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()

@@ -1,0 +1,97 @@
+"""The probe-tip plant and each control law on their own (no closed loop)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from controllers.laws import ActuatorModel, ChainedForm, Feedforward, FrenetPI, LawState, offset_rate_command
+from controllers.reference import FrenetError, PathReference
+from planner.curvature_path import CurvaturePath
+from sting_sim.plant import ProbeTip, TipParams
+
+PARAMS = TipParams(speed=1.0, k_offset=0.001, offset_max=10.0, offset_rate_max=2.0)
+ACT = ActuatorModel(k_offset=0.001, offset_max=10.0, offset_rate_max=2.0, speed=1.0, kappa_max=0.01,
+                    gain_uncertainty=0.2)
+
+
+def test_derivatives_are_the_unicycle_with_curvature_from_the_offset():
+    plant = ProbeTip(TipParams(speed=2.0, k_offset=0.001, offset_max=10.0, offset_rate_max=2.0,
+                               gain_error=0.1, kappa_disturbance=0.0002))
+    ctx = plant.CreateDefaultContext()
+    plant.set_state(ctx, 10.0, 20.0, 0.3, 4.0)
+    plant.get_input_port(0).FixValue(ctx, [0.7])
+    d = plant.EvalTimeDerivatives(ctx).CopyToVector()
+    kappa = 0.001 * 1.1 * 4.0 + 0.0002
+    assert np.allclose(d, [2 * np.cos(0.3), 2 * np.sin(0.3), 2 * kappa, 0.7], rtol=1e-15)
+    assert plant.GetOutputPort("curvature").Eval(ctx)[0] == pytest.approx(kappa)
+
+
+@pytest.mark.parametrize("command, applied", [(5.0, 2.0), (-3.0, -2.0), (1.5, 1.5)])
+def test_offset_rate_saturates_at_its_limit(command, applied):
+    plant = ProbeTip(PARAMS)
+    ctx = plant.CreateDefaultContext()
+    plant.get_input_port(0).FixValue(ctx, [command])
+    assert plant.GetOutputPort("offset_rate").Eval(ctx)[0] == applied
+
+
+def test_the_dynamics_hold_the_offset_at_its_bound():
+    plant = ProbeTip(PARAMS)
+    sim = Simulator(plant)
+    ctx = sim.get_mutable_context()
+    plant.set_state(ctx, 0.0, 0.0, 0.0, 9.0)
+    plant.get_input_port(0).FixValue(ctx, [2.0])
+    peak = 0.0
+    for t in np.linspace(0.05, 3.0, 60):  # 9 mm + 2 mm/s for 3 s would be 15 mm
+        sim.AdvanceTo(t)
+        peak = max(peak, ctx.get_continuous_state_vector()[3])
+    assert peak <= 10.0
+    assert ctx.get_continuous_state_vector()[3] == pytest.approx(10.0, abs=1e-9)
+    assert abs(plant.GetOutputPort("offset_rate").Eval(ctx)[0]) <= 1e-7
+    assert plant.GetOutputPort("curvature").Eval(ctx)[0] <= 0.01 + 1e-12
+
+
+def err(e_y=0.0, e_theta=0.0, kappa_ref=0.005, dkappa=0.0):
+    return FrenetError(s=10.0, e_y=e_y, e_theta=e_theta, kappa_ref=kappa_ref, dkappa_ref=dkappa)
+
+
+@pytest.mark.parametrize("law", [Feedforward(), FrenetPI(), ChainedForm()])
+def test_on_the_path_every_law_commands_the_planned_curvature(law):
+    assert law.curvature(err(), LawState(), 0.05, ACT) == pytest.approx(0.005, abs=1e-15)
+
+
+@pytest.mark.parametrize("law", [FrenetPI(), ChainedForm()])
+def test_feedback_steers_back_towards_the_path(law):
+    left = law.curvature(err(e_y=0.5), LawState(), 0.05, ACT)  # left of the path: turn right
+    nose_left = law.curvature(err(e_theta=0.02), LawState(), 0.05, ACT)
+    assert left < 0.005 and nose_left < 0.005
+    assert law.curvature(err(e_y=-0.5), LawState(), 0.05, ACT) > 0.005
+
+
+def test_chained_form_matches_the_linear_law_for_small_errors():
+    a = ChainedForm(omega=0.05).curvature(err(e_y=1e-3, e_theta=1e-4, kappa_ref=0.0), LawState(), 0.05, ACT)
+    b = FrenetPI(omega=0.05).curvature(err(e_y=1e-3, e_theta=1e-4, kappa_ref=0.0), LawState(), 0.05, ACT)
+    assert a == pytest.approx(b, rel=1e-6)
+
+
+def test_integral_stops_while_the_command_is_clipped():
+    state = LawState(integral=0.0)
+    kappa = FrenetPI().curvature(err(e_y=-50.0), state, 0.05, ACT)  # far off: saturated
+    assert abs(kappa) > ACT.kappa_command_max and state.integral == 0.0
+    FrenetPI().curvature(err(e_y=-0.01, kappa_ref=0.0), state, 0.05, ACT)
+    assert state.integral == pytest.approx(-0.01 * 0.05)
+
+
+def test_offset_rate_command_respects_both_limits():
+    assert ACT.kappa_command_max == pytest.approx(0.01 / 1.2)
+    rate = offset_rate_command(1.0, 0.0, 0.0, ACT)  # absurd curvature request
+    assert rate == ACT.offset_rate_max
+    settled = offset_rate_command(0.02, 0.0, ACT.kappa_command_max / ACT.k_offset, ACT)
+    assert settled == pytest.approx(0.0, abs=1e-12)  # already at the clipped offset: stay
+
+
+def test_projection_finds_progress_and_signed_lateral_error():
+    path = CurvaturePath((0.0, 0.0, 0.0), np.array([0.0]), 100.0)  # straight along +x
+    ref = PathReference(path)
+    e = ref.errors(37.3, 0.8, 0.1, s_hint=35.0)
+    assert e.s == pytest.approx(37.3, abs=1e-9) and e.e_y == pytest.approx(0.8) and e.e_theta == pytest.approx(0.1)
+    assert ref.errors(60.0, -1.0, 0.0, s_hint=58.0).e_y == pytest.approx(-1.0)

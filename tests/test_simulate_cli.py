@@ -1,0 +1,125 @@
+"""`sting-sim simulate` / `demo`: sim.json contract, the HTML recording, bad input."""
+
+import json
+import shutil
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    from tests.conftest import run_cli
+
+    out = tmp_path_factory.mktemp("demo")
+    return run_cli("demo", "--out", out), out
+
+
+def test_demo_plans_simulates_and_passes(demo):
+    proc, out = demo
+    assert proc.returncode == 0, proc.stderr
+    assert "PASSED" in proc.stdout and proc.stderr.strip() == ""
+    for name in ("plan.json", "plan.png", "sim.json", "tracking.png", "recording.html"):
+        assert (out / name).stat().st_size > 10_000
+
+
+def test_sim_json_contract(demo):
+    _, out = demo
+    sim = json.loads((out / "sim.json").read_text())
+    assert sim["schema"] == "sting-sim/1"
+    assert set(sim["log"]) >= {"t", "x", "y", "theta", "offset", "offset_rate", "kappa"}
+    m = sim["metrics"]
+    for key in ("max_tracking_error_mm", "rms_tracking_error_mm", "final_position_error_mm",
+                "final_heading_error_rad", "min_clearance_mm", "max_abs_kappa", "max_abs_dkappa_ds",
+                "bound_violations", "reached_target", "passed"):
+        assert key in m
+    p = sim["params"]
+    for key in ("speed", "k_offset", "offset_max", "offset_rate_max", "controller", "gains", "disturbances", "seed"):
+        assert key in p
+    assert m["passed"] and m["bound_violations"] == 0
+    assert np.abs(sim["log"]["kappa"]).max() <= p["kappa_max"]
+    assert m["max_tracking_error_mm"] <= 0.1 and m["final_position_error_mm"] <= 0.1
+
+
+def test_simulate_with_noise_logs_the_measured_pose(cli, demo, tmp_path):
+    _, out = demo
+    proc = cli("simulate", "--plan", out / "plan.json", "--controller", "pi", "--noise-mm", "0.5",
+               "--noise-deg", "1", "--gain-error", "0.2", "--seed", "3", "--out", tmp_path)
+    assert proc.returncode in (0, 4), proc.stderr
+    sim = json.loads((tmp_path / "sim.json").read_text())
+    assert set(sim["log"]["measured"]) == {"x", "y", "theta"}
+    assert sim["params"]["disturbances"]["noise_mm"] == 0.5 and sim["params"]["seed"] == 3
+    assert sim["metrics"]["bound_violations"] == 0
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (installed by .ci/run)")
+def test_recording_html_draws_the_scene_offline(demo, tmp_path):
+    _, out = demo
+    html = (out / "recording.html").read_text()
+    assert "<script" in html and 'src="http' not in html  # self-contained
+    shot = tmp_path / "shot.png"
+    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync", "--no-first-run",
+                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=900,900",
+                    "--virtual-time-budget=3000", f"--screenshot={shot}", (out / "recording.html").as_uri()],
+                   capture_output=True, timeout=120)
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (900, 900)
+    grey = img[:, :, 0].astype(int)
+    is_grey = (np.abs(img[:, :, 0].astype(int) - img[:, :, 1]) <= 1) & (np.abs(img[:, :, 1].astype(int) - img[:, :, 2]) <= 1)
+    for level in (0, 51, 102, 153, 204, 255):  # the map in its true grey levels, untone-mapped
+        assert np.mean(is_grey & (grey == level)) > 0.005, level
+    b, g, r = (img[:, :, i].astype(int) for i in range(3))
+    teal = (r < 50) & (g > r + 30) & (b > r + 30)  # the selected path (lit cyan), never a map grey
+    assert teal.sum() > 200
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--plan", "/nonexistent/plan.json"], "plan not found"),
+    (["--plan", "{bad}"], "malformed JSON"),
+    (["--plan", "{schema}"], "not a sting-plan/1 plan"),
+    (["--plan", "{none}"], "no selected path"),
+    (["--plan", "{good}", "--controller", "magic"], "invalid choice"),
+    (["--plan", "{good}", "--speed=-1"], "--speed must be a positive"),
+    (["--plan", "{good}", "--noise-mm=-0.5"], "--noise-mm must be >= 0"),
+    (["--plan", "{good}", "--delay=-1"], "--delay must be >= 0"),
+    (["--plan", "{good}", "--gain-error", "nan"], "must be finite"),
+])
+def test_bad_simulate_input_one_line_exit_2_nothing_written(cli, demo, tmp_path, args, words):
+    _, out = demo
+    files = {"{bad}": "{not json", "{schema}": json.dumps({"schema": "other/9"}),
+             "{none}": json.dumps({**json.loads((out / "plan.json").read_text()), "selected": None})}
+    args = list(args)
+    for i, a in enumerate(args):
+        if a in files:
+            (tmp_path / "p.json").write_text(files[a])
+            args[i] = str(tmp_path / "p.json")
+        elif a == "{good}":
+            args[i] = str(out / "plan.json")
+    target = tmp_path / "out"
+    proc = cli("simulate", *args, "--out", target)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert not target.exists()
+
+
+def test_changed_map_is_refused(cli, demo, tmp_path):
+    _, out = demo
+    plan = json.loads((out / "plan.json").read_text())
+    plan["map"]["sha256"] = "0" * 64
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    proc = cli("simulate", "--plan", tmp_path / "p.json", "--out", tmp_path / "o")
+    assert proc.returncode == 2 and "changed since it was planned" in proc.stderr
+
+
+def test_simulate_does_not_import_drake_for_planning_commands():
+    code = "import sys, sting_sim.cli, sting_sim.plan_cmd, sting_sim.spiral_cmd; print('pydrake' in sys.modules)"
+    out = subprocess.run(["python3", "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert out.stdout.strip() == "False"

@@ -1,20 +1,29 @@
 """Drake wrapper of the control laws: one periodic LeafSystem for any law in controllers.laws."""
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
 from controllers.reference import PathReference
 
 
+REACHED = "reached the target's arc length"
+LEFT_MAP = "left the map"
+END_MARGIN_MM = 1e-6
+
+
 class PathTrackingController(LeafSystem):
     """Samples the tip pose and the offset every `period_s`, projects the tip onto the path and
     commands an offset rate [mm/s] from `law`. Discrete state: (progress s [mm], error integral
-    [mm²], commanded rate [mm/s]); the command is held between samples."""
+    [mm²], commanded rate [mm/s]); the command is held between samples. The run ends (the
+    update reports termination) once the progress reaches the path's end, or when the measured
+    tip is outside `bounds_mm` = (width, height), as a real insertion would stop."""
 
-    def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float):
+    def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float,
+                 bounds_mm: tuple[float, float] = (float("inf"), float("inf"))):
         super().__init__()
         self.law, self.reference, self.actuator = law, reference, actuator
+        self._bounds = bounds_mm
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._state = self.DeclareDiscreteState(3)
@@ -33,6 +42,11 @@ class PathTrackingController(LeafSystem):
         kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
         rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
         discrete_state.get_mutable_vector(self._state).SetFromVector([err.s, memory.integral, rate])
+        if err.s >= self.reference.length - END_MARGIN_MM:
+            return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
+        if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
+            return EventStatus.ReachedTermination(None, LEFT_MAP)
+        return EventStatus.Succeeded()
 
     def _calc_rate(self, context, output: BasicVector):
         output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[2])

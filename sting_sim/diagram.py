@@ -50,12 +50,14 @@ def add_probe(builder: DiagramBuilder, params: TipParams) -> ProbeTip:
 
 
 def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, tip: TipParams,
-                      disturbances: Disturbances, period_s: float, duration_s: float) -> ClosedLoop:
-    """The diagram and named handles. Loggers record at the controller period."""
+                      disturbances: Disturbances, period_s: float, duration_s: float,
+                      bounds_mm: tuple[float, float]) -> ClosedLoop:
+    """The diagram and named handles. Loggers record at the controller period; the controller
+    ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`."""
     builder = DiagramBuilder()
     plant = add_probe(builder, tip)
     controller = builder.AddNamedSystem(
-        "controller", PathTrackingController(law, reference, actuator, period_s))
+        "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm))
     sensor = None
     pose_port = plant.GetOutputPort("tip_pose")
     if disturbances.noisy:

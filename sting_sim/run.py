@@ -5,8 +5,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import EventStatus
+from pydrake.systems.analysis import Simulator, SimulatorStatus
 
 from controllers.laws import ActuatorModel, make_law
 from controllers.reference import PathReference
@@ -18,7 +17,6 @@ from sting_sim.plant import TipParams
 
 DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
 TIME_MARGIN = 1.5  # the run may last this many times the nominal insertion time
-END_MARGIN_MM = 1e-6  # the run ends when the projected progress is within this of S
 
 
 @dataclass(frozen=True)
@@ -69,7 +67,7 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     duration = TIME_MARGIN * path.length / speed
     law = make_law(config.controller, config.omega)
     loop = build_closed_loop(reference, law, actuator_model(probe, speed), tip_params(probe, speed, disturbances),
-                             disturbances, config.period_s, duration)
+                             disturbances, config.period_s, duration, (grid.width_mm, grid.height_mm))
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     x0, y0, th0 = path.start
@@ -79,30 +77,16 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     loop.plant.set_state(plant_ctx, *start, path.coeffs[0] / probe.k_offset_per_mm2)
     if loop.sensor is not None:
         loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.array(start))
-    ending = {}
-
-    width, height = grid.width_mm, grid.height_mm
-
-    def monitor(context):
-        if loop.controller.progress(loop.controller.GetMyContextFromRoot(context)) >= path.length - END_MARGIN_MM:
-            ending["reason"] = "reached the target's arc length"
-            return EventStatus.ReachedTermination(None, ending["reason"])
-        x, y = loop.plant.position(loop.plant.GetMyContextFromRoot(context))
-        if not (0.0 <= x < width and 0.0 <= y < height):
-            ending["reason"] = "left the map"
-            return EventStatus.ReachedTermination(None, ending["reason"])
-        return EventStatus.Succeeded()
-
-    simulator.set_monitor(monitor)
     # The command is constant between controller samples and the dynamics are smooth, so one
     # fixed third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4).
     integrator = simulator.get_mutable_integrator()
     integrator.set_maximum_step_size(config.period_s)
     integrator.set_fixed_step_mode(True)
     t0 = time.perf_counter()
-    simulator.AdvanceTo(duration)
+    status = simulator.AdvanceTo(duration)
     wall = time.perf_counter() - t0
-    return _collect(loop, root, ending.get("reason", "time limit reached"), wall)
+    ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
+    return _collect(loop, root, status.message() if ended else "time limit reached", wall)
 
 
 def _collect(loop, root, reason, wall) -> SimLog:

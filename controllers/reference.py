@@ -8,6 +8,7 @@ so that a path that passes near itself cannot make the projection jump.
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from planner.curvature_path import CurvaturePath, polyder, polyval
 from planner.spiral import wrap_angle
@@ -37,6 +38,7 @@ class PathReference:
         self.s, self.x, self.y, self.theta = smp.s, smp.x, smp.y, smp.theta
         self.length = path.length
         self._dkappa = polyder(path.coeffs)
+        self._tree = None  # built on first use by lateral_errors
 
     def project(self, x: float, y: float, s_hint: float) -> float:
         """Progress s in [0, S] of the point of the path nearest to (x, y), searched within
@@ -68,11 +70,18 @@ class PathReference:
                            float(polyval(self._dkappa, s)))
 
     def lateral_errors(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Unsigned distance [mm] of each point to the path (for scoring a logged run)."""
-        out = np.empty(len(x))
-        s = 0.0
-        for k in range(len(x)):
-            s = self.project(x[k], y[k], s)
-            e = self.errors(x[k], y[k], 0.0, s)
-            out[k] = abs(e.e_y)
-        return out
+        """Distance [mm] of each point to the path polyline (for scoring a logged run): nearest
+        sample by a KD-tree, refined on the two segments that meet there."""
+        if self._tree is None:
+            self._tree = cKDTree(np.column_stack([self.x, self.y]))
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        best, i = self._tree.query(np.column_stack([x, y]))
+        last = len(self.s) - 2
+        for j in (i - 1, i):
+            jj = np.clip(j, 0, last)
+            ax, ay = self.x[jj], self.y[jj]
+            dx, dy = self.x[jj + 1] - ax, self.y[jj + 1] - ay
+            t = np.clip(((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+            d = np.hypot(ax + t * dx - x, ay + t * dy - y)
+            best = np.where((j >= 0) & (j <= last), np.minimum(best, d), best)
+        return best

@@ -14,11 +14,12 @@ relative to the scenario file.
     [weights]    alpha, beta, gamma (>= 0, sum 1)
     [solver]     method ("sting", "paper", "thompson", "cubic"), max_order (4..9),
                  optional kappa_max and dkappa_max overriding the probe's
+    [montecarlo] spreads for `sting-sim montecarlo`, passed through unread (sting_sim checks them)
 """
 
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from planner.cspace import ClearanceField
@@ -28,7 +29,7 @@ from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
 _TOP = {"schema": str, "name": str, "description": str, "map": str, "probe": str,
-        "start": dict, "target": dict, "fan": dict, "weights": dict, "solver": dict}
+        "start": dict, "target": dict, "fan": dict, "weights": dict, "solver": dict, "montecarlo": dict}
 _REQUIRED = ("map", "start", "target", "fan")
 _SECTIONS = {
     "start": {"x": float, "y": float, "theta": float, "kappa": float},
@@ -59,6 +60,7 @@ class Scenario:
     max_order: int
     kappa_max: float | None
     dkappa_max: float | None
+    montecarlo: dict = field(default_factory=dict)
 
 
 def _typed(value, kind, where):
@@ -140,7 +142,7 @@ def load_scenario(path) -> Scenario:
         thetas=linspace_thetas(fan["theta_min"], fan["theta_max"], fan["count"]),
         weights=w, arrival_kappas=kappas, method=solver.get("method", "sting"),
         max_order=solver.get("max_order", 7), kappa_max=solver.get("kappa_max"),
-        dkappa_max=solver.get("dkappa_max"))
+        dkappa_max=solver.get("dkappa_max"), montecarlo=dict(data.get("montecarlo", {})))
 
 
 def build_query(scenario: Scenario, probe: ProbeModel) -> PlanQuery:

@@ -53,6 +53,12 @@ def _cmd_demo(args) -> int:
     return simulate_cmd.run_demo(args)
 
 
+def _cmd_montecarlo(args) -> int:
+    from sting_sim import montecarlo_cmd
+
+    return montecarlo_cmd.run(args)
+
+
 def _add_disturbance_options(p) -> None:
     p.add_argument("--gain-error", type=float, default=0.0, metavar="E",
                    help="tissue gain error: true curvature gain k (1 + E) (e.g. 0.2)")
@@ -116,6 +122,30 @@ def build_parser() -> argparse.ArgumentParser:
                                    "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("montecarlo", help="robustness study: many plan-then-follow runs under uncertainty",
+                       description="Draw tissue gain and curvature disturbances, tracker noise, entry-pose "
+                                   "(registration) error and a target shift per run; simulate every controller on "
+                                   "the same draws; write runs.csv, summary.json (Wilson 95 % intervals) and "
+                                   "montecarlo.png. Spreads come from the scenario's [montecarlo] table; options "
+                                   "override them. Exit 130 after Ctrl-C (finished runs kept), 2 on bad input.")
+    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML")
+    p.add_argument("--runs", type=int, required=True, metavar="N", help="runs per controller")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
+    p.add_argument("--controller", action="append", metavar="NAME",
+                   help="feedforward, pi or chained; repeat to compare (default: chained)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, default=1, metavar="J", help="local worker processes (default 1)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),
+                       ("noise_deg", "deg"), ("delay_s", "s"), ("registration_mm", "mm"),
+                       ("registration_deg", "deg"), ("target_shift_mm", "mm")):
+        p.add_argument("--" + name.replace("_", "-"), dest=name, type=float, metavar="X",
+                       help=f"override the scenario's {name} [{unit}]")
+    p.set_defaults(func=_cmd_montecarlo)
 
     p = sub.add_parser("riskmap", help="build a risk map from an MNI152 coronal slice (atlas extra)",
                        description="Build a six-level risk map from the MNI ICBM152 2009a template "

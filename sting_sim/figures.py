@@ -151,3 +151,38 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     for ax in (ax_e, ax_k, ax_r):
         ax.grid(alpha=0.3)
     save_figure(fig, path)
+
+
+def montecarlo_figure(rows, per_controller, path) -> None:
+    """montecarlo.png: histograms of final error, tracking error and clearance per controller,
+    and success rates with their Wilson 95 % intervals."""
+    names = list(per_controller)
+    colours = dict(zip(names, ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"]))
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), layout="constrained")
+    panels = [("final_position_error_mm", "final position error [mm]", 2.0),
+              ("max_tracking_error_mm", "max tracking error [mm]", None),
+              ("min_clearance_mm", "minimum clearance [mm]", None)]
+    for ax, (key, label, budget) in zip(axes.ravel(), panels):
+        values = [np.array([r[key] for r in rows if r["controller"] == n and key in r], float) for n in names]
+        finite = np.concatenate([v for v in values if len(v)]) if any(len(v) for v in values) else np.zeros(1)
+        bins = np.linspace(finite.min(), finite.max() + 1e-9, 30)
+        for n, v in zip(names, values):
+            ax.hist(v, bins=bins, alpha=0.55, color=colours[n], label=n)
+        if budget is not None:
+            ax.axvline(budget, color="k", ls="--", lw=1, label="2 mm budget")
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    ax = axes[1, 1]
+    rates = [per_controller[n]["success_rate"] or 0.0 for n in names]
+    lo = [r - per_controller[n]["wilson95"][0] for n, r in zip(names, rates)]
+    hi = [per_controller[n]["wilson95"][1] - r for n, r in zip(names, rates)]
+    ax.bar(names, rates, color=[colours[n] for n in names], yerr=[lo, hi], capsize=8)
+    for i, n in enumerate(names):
+        ax.text(i, 0.03, f"{per_controller[n]['passed']}/{per_controller[n]['runs']}", ha="center", fontsize=9)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (Wilson 95 % interval)")
+    ax.set_title("reached within 2 mm, clearance >= probe radius, no bound violation", fontsize=9)
+    ax.grid(alpha=0.3, axis="y")
+    save_figure(fig, path)

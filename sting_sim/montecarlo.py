@@ -1,0 +1,267 @@
+"""Monte Carlo robustness study: plan, then follow under drawn tissue, sensing, registration and
+brain-shift uncertainty; success rates with Wilson intervals, per controller.
+
+Run i draws from numpy's generator seeded by SeedSequence([seed, i]), so its draws, and hence its
+result, do not depend on how many workers run it or where. Every controller sees the same draws
+(a paired comparison). BLAS runs single-threaded throughout (threadpoolctl): its summation order
+depends on the thread count, which differs between a shell, a process pool and a Dask worker
+(Dask sets OPENBLAS_NUM_THREADS=1), and would change results in the last bits. Work is spread with concurrent.futures processes (--jobs) or a Dask
+distributed scheduler (--scheduler); no scheduling of our own.
+"""
+
+import math
+import signal
+from dataclasses import dataclass, fields, replace
+from functools import lru_cache
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from planner.errors import InputError
+from planner.scenario import Scenario
+
+SCHEMA = "sting-montecarlo/1"
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+@dataclass(frozen=True)
+class Spreads:
+    """Standard deviations of the drawn uncertainties (normal distributions).
+
+    gain_error_std: relative tissue gain error; kappa_disturbance_std [1/mm]; noise_mm, noise_deg:
+    tracker noise std (fixed per run, its sequence drawn); delay_s: actuation delay (fixed);
+    registration_mm, registration_deg: error of the true entry pose per axis; target_shift_mm:
+    brain shift of the lesion per axis after planning."""
+
+    gain_error_std: float = 0.0
+    kappa_disturbance_std: float = 0.0
+    noise_mm: float = 0.0
+    noise_deg: float = 0.0
+    delay_s: float = 0.0
+    registration_mm: float = 0.0
+    registration_deg: float = 0.0
+    target_shift_mm: float = 0.0
+
+
+SPREAD_NAMES = tuple(f.name for f in fields(Spreads))
+
+
+def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
+    """Spreads from a scenario's [montecarlo] table, then command-line overrides; all finite, >= 0."""
+    unknown = set(table) - set(SPREAD_NAMES)
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {sorted(unknown)} in [montecarlo]; allowed: {list(SPREAD_NAMES)}")
+    values = {**table, **{k: v for k, v in overrides.items() if v is not None}}
+    for key, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"montecarlo.{key} must be a finite number, got {v!r}")
+        if v < 0:
+            raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
+    return Spreads(**{k: float(v) for k, v in values.items()})
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One run's draws: gain error, curvature disturbance [1/mm], entry-pose error (mm, mm, rad),
+    target shift (mm, mm) and the tracker-noise seed."""
+
+    gain_error: float
+    kappa_disturbance: float
+    registration: tuple[float, float, float]
+    target_shift: tuple[float, float]
+    noise_seed: int
+
+
+def draw(spreads: Spreads, seed: int, run: int) -> Draw:
+    rng = np.random.default_rng(np.random.SeedSequence([seed, run]))
+    g = float(np.clip(rng.normal(0.0, spreads.gain_error_std), -0.9, 0.9))  # a gain stays positive
+    kd = float(rng.normal(0.0, spreads.kappa_disturbance_std))
+    reg = rng.normal(0.0, 1.0, 3) * [spreads.registration_mm, spreads.registration_mm,
+                                     math.radians(spreads.registration_deg)]
+    shift = rng.normal(0.0, 1.0, 2) * spreads.target_shift_mm
+    return Draw(g, kd, tuple(map(float, reg)), tuple(map(float, shift)), int(rng.integers(2**31)))
+
+
+@dataclass(frozen=True)
+class Task:
+    """Everything a worker needs for one run (picklable)."""
+
+    run: int
+    controller: str
+    draw: Draw
+    spreads: Spreads
+    scenario_path: str
+    plan_start: tuple[float, float, float]
+    plan_coeffs: tuple[float, ...]
+    plan_length: float
+    plan_theta_T: float
+    replan: bool
+
+
+@lru_cache(maxsize=4)
+def _context(scenario_path: str):
+    """Per-process cache: scenario, map, probe, clearance field and plan query."""
+    from planner.cspace import build_clearance_field
+    from planner.probe import load_probe
+    from planner.riskmap import load_riskmap
+    from planner.scenario import build_query, load_scenario
+    from sting_sim.paths import DEFAULT_PROBE
+
+    scenario = load_scenario(scenario_path)
+    probe = load_probe(scenario.probe_path or DEFAULT_PROBE)
+    riskmap = load_riskmap(scenario.map_path)
+    field_ = build_clearance_field(riskmap, probe.clearance_mm)
+    return scenario, probe, riskmap, field_, build_query(scenario, probe)
+
+
+def run_task(task: Task) -> dict:
+    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric."""
+    with threadpool_limits(limits=1):
+        return _run_task(task)
+
+
+def _run_task(task: Task) -> dict:
+    from controllers.reference import PathReference
+    from planner.curvature_path import CurvaturePath
+    from planner.fan import plan
+    from sting_sim.diagram import Disturbances
+    from sting_sim.run import RunConfig, simulate
+    from sting_sim.scoring import score
+
+    scenario, probe, riskmap, field_, query = _context(task.scenario_path)
+    d, sp = task.draw, task.spreads
+    target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
+    path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
+    row = {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
+           "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
+           "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
+           "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
+           "noise_seed": d.noise_seed, "planned": True}
+    if task.replan:
+        shifted = replace(query, target=(target[0], target[1], query.target[2]))
+        chosen = plan(shifted, riskmap, field_).selected_candidate if riskmap.grid.contains(*target) else None
+        if chosen is None:
+            return {**row, "planned": False, "passed": False, "reached_target": False,
+                    "end_reason": "no feasible plan to the shifted target"}
+        path, theta_T = chosen.path, chosen.theta_T
+    dist = Disturbances(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance, noise_mm=sp.noise_mm,
+                        noise_deg=sp.noise_deg, delay_s=sp.delay_s, initial_error=d.registration, seed=d.noise_seed)
+    reference = PathReference(path)
+    log = simulate(path, probe, riskmap.grid, RunConfig(controller=task.controller), dist, reference)
+    metrics = score(log, reference, field_, probe, target, theta_T, probe.speed_mm_s)
+    return {**row, **metrics, "wall_s": log.wall_s}
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (default 95 %); (0, 1) when n = 0."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+PERCENTILE_METRICS = ("max_tracking_error_mm", "rms_tracking_error_mm", "final_position_error_mm",
+                      "min_clearance_mm", "max_abs_kappa")
+
+
+def summarise(rows: list[dict], controllers: list[str]) -> dict:
+    """Per controller: success rate with its Wilson 95 % interval, percentiles of the errors and
+    clearance, and bound violations."""
+    out = {}
+    for c in controllers:
+        mine = [r for r in rows if r["controller"] == c]
+        simulated = [r for r in mine if r.get("planned", True) and "max_tracking_error_mm" in r]
+        passed = sum(bool(r["passed"]) for r in mine)
+        lo, hi = wilson_interval(passed, len(mine))
+        pct = {}
+        for key in PERCENTILE_METRICS:
+            v = np.array([r[key] for r in simulated], float)
+            pct[key] = ({"p5": float(np.percentile(v, 5)), "p50": float(np.percentile(v, 50)),
+                         "p95": float(np.percentile(v, 95)), "max": float(v.max())} if len(v) else None)
+        out[c] = {
+            "runs": len(mine), "passed": passed,
+            "success_rate": passed / len(mine) if mine else None, "wilson95": [lo, hi],
+            "reached_target": sum(bool(r["reached_target"]) for r in mine),
+            "no_plan": sum(not r.get("planned", True) for r in mine),
+            "runs_with_bound_violations": sum(r.get("bound_violations", 0) > 0 for r in simulated),
+            "bound_violations_total": int(sum(r.get("bound_violations", 0) for r in simulated)),
+            "percentiles": pct,
+        }
+    return out
+
+
+def _ignore_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
+
+
+def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tuple[list[dict], bool]:
+    """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
+    finished rows sorted by (controller, run) and whether Ctrl-C stopped it early."""
+    rows: list[dict] = []
+    try:
+        if scheduler:
+            _execute_dask(tasks, scheduler, rows, progress)
+        elif jobs == 1:
+            for t in tasks:
+                rows.append(run_task(t))
+                progress()
+        else:
+            _execute_processes(tasks, jobs, rows, progress)
+        interrupted = False
+    except KeyboardInterrupt:
+        interrupted = True
+    order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
+    return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted
+
+
+def _execute_processes(tasks, jobs, rows, progress):
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    futures = [pool.submit(run_task, t) for t in tasks]
+    try:
+        for fut in as_completed(futures):
+            rows.append(fut.result())
+            progress()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def connect(scheduler: str):
+    """A Dask client for `scheduler`, or InputError if it cannot be reached."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("--scheduler needs Dask: pip install -e '.[cluster]'") from None
+    try:
+        return Client(scheduler, timeout="5s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {type(exc).__name__}") from None
+
+
+def _execute_dask(tasks, scheduler, rows, progress):
+    from distributed import as_completed
+
+    client = connect(scheduler)
+    futures = client.map(run_task, tasks, pure=False)
+    try:
+        for fut in as_completed(futures):
+            rows.append(fut.result())
+            progress()
+    except KeyboardInterrupt:
+        client.cancel(futures)
+        raise
+    finally:
+        client.close()
+
+
+def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers, replan: bool):
+    draws = [draw(spreads, seed, i) for i in range(runs)]
+    return [Task(i, c, draws[i], spreads, str(scenario.path), tuple(chosen.path.start),
+                 tuple(float(v) for v in chosen.path.coeffs), chosen.path.length, chosen.theta_T, replan)
+            for c in controllers for i in range(runs)]
+

@@ -1,0 +1,108 @@
+"""`sting-sim montecarlo`: N plan-then-follow runs per controller under drawn uncertainty; writes
+runs.csv, summary.json and montecarlo.png. Exit 0 when all runs finished, 130 when Ctrl-C stopped
+it (the finished runs are kept and summarised), 2 on bad input."""
+
+import csv
+import io
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from controllers.laws import LAWS
+from planner.cspace import build_clearance_field
+from planner.errors import InputError
+from planner.fan import plan
+from planner.io import atomic_write_bytes, atomic_write_json
+from planner.probe import load_probe
+from planner.riskmap import load_riskmap
+from planner.scenario import build_query, load_scenario, validate_query
+from sting_sim import montecarlo as mc
+from sting_sim.paths import DEFAULT_PROBE
+
+INTERRUPTED_EXIT = 130
+
+
+def _check_args(args) -> list[str]:
+    if args.runs < 1:
+        raise InputError(f"--runs must be at least 1, got {args.runs}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    if args.jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+    controllers = args.controller or ["chained"]
+    for c in controllers:
+        if c not in LAWS:
+            raise InputError(f"unknown controller {c!r}; choose from {', '.join(LAWS)}")
+    return list(dict.fromkeys(controllers))
+
+
+def prepare(args):
+    """(scenario, spreads, selected candidate, controllers) from the command line."""
+    controllers = _check_args(args)
+    scenario = load_scenario(args.scenario)
+    overrides = {name: getattr(args, name, None) for name in mc.SPREAD_NAMES}
+    spreads = mc.spreads_from(scenario.montecarlo, overrides, str(args.scenario))
+    probe = load_probe(scenario.probe_path or DEFAULT_PROBE)
+    riskmap = load_riskmap(scenario.map_path)
+    field_ = build_clearance_field(riskmap, probe.clearance_mm)
+    query = validate_query(build_query(scenario, probe), riskmap, field_)
+    with threadpool_limits(limits=1):  # as in the workers: see sting_sim.montecarlo
+        chosen = plan(query, riskmap, field_).selected_candidate
+    if chosen is None:
+        raise InputError(f"{args.scenario}: no feasible path to follow")
+    return scenario, spreads, chosen, controllers
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def print_summary(summary: dict) -> None:
+    print(f"{'controller':12s} {'runs':>5s} {'passed':>7s} {'success':>8s} {'Wilson 95 %':>16s} "
+          f"{'final err p50/p95':>18s} {'track p95':>10s} {'clear p5':>9s} {'violating':>9s}")
+    for name, s in summary.items():
+        pct = s["percentiles"]
+
+        def get(key, p):
+            return pct[key][p] if pct[key] else math.nan
+
+        rate = s["success_rate"] if s["success_rate"] is not None else math.nan
+        print(f"{name:12s} {s['runs']:5d} {s['passed']:7d} {rate:8.1%} "
+              f"[{s['wilson95'][0]:6.1%}, {s['wilson95'][1]:6.1%}] "
+              f"{get('final_position_error_mm', 'p50'):8.2f}/{get('final_position_error_mm', 'p95'):.2f} mm "
+              f"{get('max_tracking_error_mm', 'p95'):7.2f} mm {get('min_clearance_mm', 'p5'):6.2f} mm "
+              f"{s['runs_with_bound_violations']:9d}")
+
+
+def run(args) -> int:
+    scenario, spreads, chosen, controllers = prepare(args)
+    if args.scheduler:
+        mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
+    tasks = mc.make_tasks(scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
+    with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
+        rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update)
+    if interrupted:
+        print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
+    summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
+               "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
+               "completed": len(rows), "interrupted": interrupted,
+               "per_controller": mc.summarise(rows, controllers)}
+    out = Path(args.out)
+    if rows:
+        write_csv(out / "runs.csv", rows)
+        from sting_sim import figures
+
+        figures.montecarlo_figure(rows, summary["per_controller"], out / "montecarlo.png")
+    atomic_write_json(out / "summary.json", summary)
+    print_summary(summary["per_controller"])
+    for name in (("runs.csv", "montecarlo.png") if rows else ()) + ("summary.json",):
+        print(f"wrote {out / name}")
+    return INTERRUPTED_EXIT if interrupted else 0

@@ -1,0 +1,128 @@
+"""`sting-sim montecarlo`: determinism across job counts and Dask, Wilson intervals,
+interruption, bad input."""
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from sting_sim.montecarlo import Spreads, draw, wilson_interval
+from tests.conftest import ROOT
+
+SCENARIO = ROOT / "data" / "scenarios" / "default.toml"
+
+
+def read_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def mc(cli, out, *extra, runs=4):
+    return cli("montecarlo", "--scenario", SCENARIO, "--runs", runs, "--seed", 5, "--quiet", "--out", out, *extra)
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    from tests.conftest import run_cli
+
+    out = tmp_path_factory.mktemp("serial")
+    proc = mc(run_cli, out, "--controller", "chained", "--controller", "pi")
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_outputs_summarise_every_run(serial):
+    rows = read_rows(serial / "runs.csv")
+    assert len(rows) == 8 and {r["controller"] for r in rows} == {"chained", "pi"}
+    for key in ("gain_error", "registration_dx_mm", "target_shift_dx_mm", "max_tracking_error_mm",
+                "final_position_error_mm", "min_clearance_mm", "bound_violations", "passed"):
+        assert key in rows[0]
+    summary = json.loads((serial / "summary.json").read_text())
+    for name in ("chained", "pi"):
+        s = summary["per_controller"][name]
+        passed = sum(r["passed"] == "True" for r in rows if r["controller"] == name)
+        assert s["runs"] == 4 and s["passed"] == passed
+        assert s["wilson95"] == pytest.approx(list(wilson_interval(passed, 4)))
+        assert s["percentiles"]["final_position_error_mm"]["p50"] > 0
+    assert (serial / "montecarlo.png").stat().st_size > 20_000
+    # paired design: both controllers saw the same draws
+    by = {(r["controller"], r["run"]): r for r in rows}
+    assert all(by[("chained", i)]["gain_error"] == by[("pi", i)]["gain_error"] for i in map(str, range(4)))
+
+
+def _same_but_wall(a, b):
+    """Rows equal to the last digit, but for the wall time of each run."""
+    strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in a]
+    return strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in b]
+
+
+def test_same_seed_same_results_with_two_processes(cli, serial, tmp_path):
+    proc = mc(cli, tmp_path, "--controller", "chained", "--controller", "pi", "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert _same_but_wall(read_rows(tmp_path / "runs.csv"), read_rows(serial / "runs.csv"))
+
+
+def test_same_results_on_a_dask_cluster(cli, serial, tmp_path):
+    distributed = pytest.importorskip("distributed", reason="dask[distributed] is in the test extra")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        proc = mc(cli, tmp_path, "--controller", "chained", "--controller", "pi", "--scheduler", cluster.scheduler_address)
+    assert proc.returncode == 0, proc.stderr
+    assert _same_but_wall(read_rows(tmp_path / "runs.csv"), read_rows(serial / "runs.csv"))
+
+
+def test_same_results_whatever_the_blas_thread_count(cli, serial, tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")  # what a Dask worker sets; the fixture ran without
+    proc = mc(cli, tmp_path, "--controller", "chained", "--controller", "pi")
+    assert proc.returncode == 0, proc.stderr
+    assert _same_but_wall(read_rows(tmp_path / "runs.csv"), read_rows(serial / "runs.csv"))
+
+
+@pytest.mark.parametrize("k, n, lo, hi", [
+    (0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634), (10, 10, 0.7225, 1.0), (81, 263, 0.2553, 0.3662),
+])
+def test_wilson_interval_matches_published_values(k, n, lo, hi):
+    a, b = wilson_interval(k, n)
+    assert a == pytest.approx(lo, abs=1e-4) and b == pytest.approx(hi, abs=1e-4)
+
+
+def test_draws_depend_only_on_seed_and_run_index():
+    s = Spreads(gain_error_std=0.1, registration_mm=0.5, target_shift_mm=1.0)
+    assert draw(s, 3, 7) == draw(s, 3, 7) and draw(s, 3, 7) != draw(s, 3, 8) != draw(s, 4, 7)
+    gains = np.array([draw(s, 1, i).gain_error for i in range(2000)])
+    assert abs(gains.std() - 0.1) < 0.01 and abs(gains.mean()) < 0.01
+
+
+def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "montecarlo", "--scenario", str(SCENARIO),
+                             "--runs", "500", "--seed", "2", "--quiet", "--out", str(tmp_path)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(8)  # start-up (about 2 s), then several runs of about 0.2 s
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    rows = read_rows(tmp_path / "runs.csv")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert 0 < len(rows) < 500 and summary["interrupted"] and summary["completed"] == len(rows)
+    assert summary["per_controller"]["chained"]["runs"] == len(rows)
+    assert "interrupted" in stdout
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--runs", "0"], "--runs must be at least 1"),
+    (["--runs", "3", "--noise-mm=-0.5"], "must be >= 0"),
+    (["--runs", "3", "--controller", "magic"], "unknown controller"),
+    (["--runs", "3", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    (["--runs", "3", "--jobs", "0"], "--jobs must be at least 1"),
+])
+def test_bad_montecarlo_input_one_line_exit_2(cli, tmp_path, extra, words):
+    out = tmp_path / "out"
+    proc = cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", out, *extra)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert not out.exists()

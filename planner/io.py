@@ -1,9 +1,35 @@
-"""Atomic file output: a reader never sees a half-written file, and a failure leaves none."""
+"""File input and output at the boundary: reading TOML and JSON with one-line errors, and atomic
+writes (a reader never sees a half-written file, and a failure leaves none)."""
 
 import json
 import os
 import tempfile
+import tomllib
 from pathlib import Path
+
+from planner.errors import InputError
+
+
+def read_toml(path, what: str) -> dict:
+    """The parsed TOML file; InputError '<what> not found: PATH' or 'PATH: malformed TOML: ...'."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: malformed TOML: {exc}") from None
+
+
+def read_json(path, what: str):
+    """The parsed JSON file; InputError '<what> not found: PATH' or 'PATH: malformed JSON: ...'."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} not found: {path}")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: malformed JSON: {exc}") from None
 
 
 def atomic_write_bytes(path, data: bytes) -> None:

@@ -5,7 +5,6 @@ mm, rad, 1/mm; coefficients are the power basis of kappa(s) = sum_i coeffs[i] s^
 the frame is the world frame of `planner.frame`.
 """
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +14,7 @@ import numpy as np
 from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
 from planner.fan import PlanResult
+from planner.io import read_json
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
@@ -88,12 +88,7 @@ def read_plan(path) -> LoadedPlan:
     """Read and check a plan.json; InputError for a missing, corrupt or wrong-schema file or a
     plan with no selected path."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"plan not found: {path}")
-    try:
-        rec = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: malformed JSON: {exc}") from None
+    rec = read_json(path, "plan")
     if not isinstance(rec, dict) or rec.get("schema") != SCHEMA:
         got = rec.get("schema") if isinstance(rec, dict) else type(rec).__name__
         raise InputError(f"{path}: not a {SCHEMA} plan (schema {got!r})")

@@ -4,11 +4,11 @@ Every parameter in the file carries its source (a citation or "assumed") in a [s
 """
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from planner.errors import InputError
+from planner.io import read_toml
 
 
 @dataclass(frozen=True)
@@ -38,12 +38,7 @@ _NUMBERS = [f.name for f in fields(ProbeModel) if f.name != "name"]
 def load_probe(path) -> ProbeModel:
     """Read a probe TOML file; raise InputError naming the first problem found."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"probe model not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path, "probe model")
     sources = data.pop("sources", {})
     data.pop("schema", None)
     unknown = set(data) - {"name", *_NUMBERS}

@@ -7,7 +7,6 @@ The sidecar `NAME.toml` beside `NAME.png` may set `mm_per_px` (default 1.0), `le
 """
 
 import hashlib
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.frame import Grid
-from planner.io import atomic_write_bytes
+from planner.io import atomic_write_bytes, read_toml
 
 LEVELS = (0, 51, 102, 153, 204, 255)
 LEVEL_NAMES = ("Accessible", "Common", "Careful", "Warning", "Dangerous", "Avoid")
@@ -84,10 +83,7 @@ def load_riskmap(png_path) -> RiskMap:
 def _read_sidecar(toml_path: Path) -> dict:
     if not toml_path.is_file():
         return {}
-    try:
-        meta = tomllib.loads(toml_path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{toml_path}: malformed TOML: {exc}") from None
+    meta = read_toml(toml_path, "sidecar")
     unknown = set(meta) - _SIDECAR_KEYS
     if unknown:
         raise InputError(f"{toml_path}: unknown keys {sorted(unknown)}; allowed: {sorted(_SIDECAR_KEYS)}")

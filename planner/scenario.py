@@ -18,13 +18,13 @@ relative to the scenario file.
 """
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from planner.cspace import ClearanceField
 from planner.errors import InputError
 from planner.fan import METHODS, PlanQuery
+from planner.io import read_toml
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
@@ -108,12 +108,7 @@ def linspace_thetas(theta_min: float, theta_max: float, count: int) -> tuple[flo
 def load_scenario(path) -> Scenario:
     """Read and type-check a scenario TOML file (semantic checks happen in validate_query)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"scenario not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path, "scenario")
     unknown = set(data) - set(_TOP)
     if unknown:
         raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")

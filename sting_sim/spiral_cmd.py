@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import InputError
-from planner.io import atomic_write_json
+from planner.io import atomic_write_json, read_json
 from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
 from sting_sim.cli_args import finite_or_none
 
@@ -63,12 +63,7 @@ def _parse_entry(i, entry):
 
 
 def run_batch(in_path: Path, out_path: Path | None) -> int:
-    if not in_path.is_file():
-        raise InputError(f"batch file not found: {in_path}")
-    try:
-        entries = json.loads(in_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{in_path}: malformed JSON: {exc}") from None
+    entries = read_json(in_path, "batch file")
     if not isinstance(entries, list):
         raise InputError(f"{in_path}: expected a JSON list of {{'start': [...], 'goal': [...]}} objects")
     records: list = [None] * len(entries)

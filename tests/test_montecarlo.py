@@ -112,6 +112,14 @@ def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):
     assert "interrupted" in stdout
 
 
+def test_unknown_montecarlo_key_in_the_scenario_is_rejected(cli, tmp_path):
+    text = SCENARIO.read_text().replace("gain_error_std", "gain_eror_std")
+    text = text.replace('"../maps/', f'"{SCENARIO.parent.parent}/maps/').replace('"../../models/', f'"{ROOT}/models/')
+    (tmp_path / "s.toml").write_text(text)
+    proc = cli("montecarlo", "--scenario", tmp_path / "s.toml", "--runs", "2", "--quiet", "--out", tmp_path / "o")
+    assert proc.returncode == 2 and "gain_eror_std" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("extra, words", [
     (["--runs", "0"], "--runs must be at least 1"),
     (["--runs", "3", "--noise-mm=-0.5"], "must be >= 0"),

@@ -112,7 +112,7 @@ def write_scenario(tmp_path, text):
 
 
 @pytest.mark.parametrize("edit, words", [
-    (lambda b: b + "\nextra = 1\n", "unknown key"),
+    (lambda b: "extra = 1\n" + b, "unknown key"),
     (lambda b: b.replace("count = 61", "count = 61\nbogus = 2"), "unknown key"),
     (lambda b: b.replace("count = 61", 'count = "61"'), "must be an integer"),
     (lambda b: b.replace("x = 110.0", 'x = "a"'), "must be a number"),

@@ -53,8 +53,9 @@ def _window(result, margin=20.0):
 
 
 def draw_candidates(ax, result, bold_selected=True) -> None:
-    """Every candidate coloured by status, the selected one bold, start and target marked."""
-    for c in result.candidates:
+    """Every candidate coloured by status (feasible ones drawn last, on top), the selected one
+    bold, start and target marked."""
+    for c in sorted(result.candidates, key=lambda c: c.status == "feasible"):
         if c.path is not None:
             smp = c.path.sample(1.0)
             ax.plot(smp.x, smp.y, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.75)

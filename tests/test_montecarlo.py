@@ -3,6 +3,7 @@ interruption, bad input."""
 
 import csv
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -99,15 +100,18 @@ def test_draws_depend_only_on_seed_and_run_index():
 
 def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "montecarlo", "--scenario", str(SCENARIO),
-                             "--runs", "500", "--seed", "2", "--quiet", "--out", str(tmp_path)],
+                             "--runs", "500", "--seed", "2", "--out", str(tmp_path)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8)  # start-up (about 2 s), then several runs of about 0.2 s
+    bar = ""
+    deadline = time.monotonic() + 120
+    while not re.search(r"\| *([2-9]|\d\d+)/500", bar) and time.monotonic() < deadline:
+        bar += proc.stderr.read(1)  # tqdm's bar: wait until two runs have finished
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130
     rows = read_rows(tmp_path / "runs.csv")
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert 0 < len(rows) < 500 and summary["interrupted"] and summary["completed"] == len(rows)
+    assert 2 <= len(rows) < 500 and summary["interrupted"] and summary["completed"] == len(rows)
     assert summary["per_controller"]["chained"]["runs"] == len(rows)
     assert "interrupted" in stdout
 

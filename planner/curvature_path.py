@@ -48,11 +48,13 @@ def theta_coeffs(theta0, coeffs):
 
 
 @lru_cache(maxsize=16)
-def _node_powers(n1: int) -> tuple[np.ndarray, np.ndarray]:
-    """u_i^j at the Gauss-Legendre nodes, j = 1 .. n+1, as (n+1, N); and w_i u_i^j, j = 0 .. n+1,
-    as (N, n+2), so that a moment sum_i w_i u_i^j g_i is one matrix product."""
+def _tables(n1: int):
+    """Constants for n + 1 coefficients: u_i^j at the nodes (j = 1 .. n+1) as (n+1, N); w_i u_i^j
+    (j = 0 .. n+1) as (N, n+2), so a moment sum_i w_i u_i^j g_i is one matrix product; powers
+    0 .. n+2; 1/(k+1) for k = 0 .. n; and the free-coefficient indices k = 1 .. n."""
     u_pow = GL_U[None, :] ** np.arange(n1 + 1)[:, None]
-    return u_pow[1:], (u_pow * GL_W).T
+    kk = np.arange(1, n1)
+    return u_pow[1:], (u_pow * GL_W).T, np.arange(n1 + 2), 1.0 / np.arange(1, n1 + 1), kk, 1.0 / (kk + 1)
 
 
 def end_state_and_jacobian(start, coeffs, length):
@@ -64,10 +66,9 @@ def end_state_and_jacobian(start, coeffs, length):
     """
     S = length
     B, n1 = coeffs.shape  # n + 1 coefficients
-    k = np.arange(n1)
-    S_pow = S[:, None] ** np.arange(n1 + 2)  # S^0 .. S^(n+2)
-    u_pow, w_u_pow = _node_powers(n1)
-    m = coeffs * S_pow[:, 1 : n1 + 1] / (k + 1)  # theta(S u) - theta0 = sum_k m_k u^(k+1)
+    u_pow, w_u_pow, powers, inv_k1, kk, inv_kk1 = _tables(n1)
+    S_pow = S[:, None] ** powers  # S^0 .. S^(n+2)
+    m = coeffs * S_pow[:, 1 : n1 + 1] * inv_k1  # theta(S u) - theta0 = sum_k m_k u^(k+1)
     theta_nodes = start[:, 2:3] + m @ u_pow
     mom_c = np.cos(theta_nodes) @ w_u_pow  # sum_i w_i u_i^j cos theta_i, j = 0 .. n+1
     mom_s = np.sin(theta_nodes) @ w_u_pow
@@ -75,20 +76,19 @@ def end_state_and_jacobian(start, coeffs, length):
     end[:, 0] = start[:, 0] + S * mom_c[:, 0]
     end[:, 1] = start[:, 1] + S * mom_s[:, 0]
     end[:, 2] = start[:, 2] + m.sum(axis=1)
-    end[:, 3] = (coeffs * S_pow[:, :n1]).sum(axis=1)
+    end[:, 3] = np.einsum("ij,ij->i", coeffs, S_pow[:, :n1])
 
     J = np.empty((B, 4, n1))
-    kk = k[1:]  # free coefficients c_1 .. c_n
     # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds
-    scale = S_pow[:, kk + 2] / (kk + 1)
-    J[:, 0, :-1] = -scale * mom_s[:, kk + 1]
-    J[:, 1, :-1] = scale * mom_c[:, kk + 1]
-    J[:, 2, :-1] = S_pow[:, kk + 1] / (kk + 1)
-    J[:, 3, :-1] = S_pow[:, kk]
+    scale = S_pow[:, 3 : n1 + 2] * inv_kk1
+    J[:, 0, :-1] = -scale * mom_s[:, 2:]
+    J[:, 1, :-1] = scale * mom_c[:, 2:]
+    J[:, 2, :-1] = S_pow[:, 2 : n1 + 1] * inv_kk1
+    J[:, 3, :-1] = S_pow[:, 1:n1]
     J[:, 0, -1] = np.cos(end[:, 2])
     J[:, 1, -1] = np.sin(end[:, 2])
     J[:, 2, -1] = end[:, 3]
-    J[:, 3, -1] = (coeffs[:, 1:] * kk * S_pow[:, : n1 - 1]).sum(axis=1)
+    J[:, 3, -1] = np.einsum("ij,ij->i", coeffs[:, 1:] * kk, S_pow[:, : n1 - 1])
     return end, J
 
 

@@ -70,6 +70,12 @@ def wrap_angle(a):
     return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
 
 
+# The initial guess's three linear conditions, each divided by S, S², S³ to balance them:
+# kappa(S) - k0; theta(S) - theta0 - k0 S; int (theta - phi) - psi0 S - k0 S²/2, in the scaled
+# unknowns (a S, b S², c S³). The matrix does not depend on the problem, so it is inverted once.
+_GUESS_INVERSE = np.linalg.inv(np.array([[1, 1, 1], [1 / 2, 1 / 3, 1 / 4], [1 / 6, 1 / 12, 1 / 20]]))
+
+
 def initial_guess(start: np.ndarray, goal: np.ndarray):
     """Nagy-Kelly length S0 = d (dtheta²/5 + 1) + 2|dtheta|/5, then (a, b, c) from three linear
     conditions at S0: the heading and curvature conditions exactly, and zero lateral offset from
@@ -81,11 +87,8 @@ def initial_guess(start: np.ndarray, goal: np.ndarray):
     S = d * (dtheta**2 / 5 + 1) + 2 * np.abs(dtheta) / 5
     k0, kT = start[:, 3], goal[:, 3]
     psi0 = wrap_angle(start[:, 2] - np.arctan2(dy, dx))  # start heading relative to the chord
-    # Rows, divided by S, S², S³ to balance them: kappa(S) - k0; theta(S) - theta0 - k0 S;
-    # int (theta - phi) - psi0 S - k0 S²/2. Unknowns scaled: (a S, b S², c S³).
-    A = np.array([[1, 1, 1], [1 / 2, 1 / 3, 1 / 4], [1 / 6, 1 / 12, 1 / 20]])
     rhs = np.stack([kT - k0, dtheta / S - k0, -psi0 / S - k0 / 2], axis=0)
-    abc = np.linalg.solve(A, rhs).T / (S[:, None] ** np.arange(1, 4))
+    abc = (_GUESS_INVERSE @ rhs).T / (S[:, None] ** np.arange(1, 4))
     return np.concatenate([k0[:, None], abc], axis=1), S
 
 

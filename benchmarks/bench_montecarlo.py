@@ -36,7 +36,8 @@ def main():
     print(f"default scenario, {args.runs} runs, chained controller; plan once: {t_plan:.2f} s")
     print(f"  2 workers: {t2:7.1f} s  ({args.runs / t2:5.1f} runs/s)   goal: 1000 runs <= 180 s "
           f"-> {t2 * 1000 / args.runs:.0f} s per 1000")
-    print(f"  success {summary['success_rate']:.1%}, Wilson 95 % [{summary['wilson95'][0]:.1%}, {summary['wilson95'][1]:.1%}]")
+    print(f"  success {summary['success_rate']:.1%}, Wilson 95 % [{summary['wilson95'][0]:.1%}, "
+          f"{summary['wilson95'][1]:.1%}]; runs with bound violations: {summary['runs_with_bound_violations']}")
     if not args.skip_serial:
         t1, rows1 = timed(tasks, 1)
         same = [{k: v for k, v in r.items() if k != "wall_s"} for r in rows1] == \

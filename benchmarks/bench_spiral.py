@@ -96,7 +96,7 @@ def main():
     ok = sum(r.success for r in results)
     scipy_worst = max(solve_scipy_root(g)[1] for g in GOALS)
     scipy_jac_worst = max(solve_scipy_root(g, True)[1] for g in GOALS)
-    e_ok, e_p = solve_euler_fd(one_goal)
+    _, e_p = solve_euler_fd(one_goal)
     exact_end = _residual(START[None], one_goal[None], np.array([[START[3], *e_p[:3]]]), e_p[3:])[0][0]
     euler_err = np.hypot(exact_end[0], exact_end[1])
 

@@ -1,6 +1,5 @@
 """Drake wrapper of the control laws: one periodic LeafSystem for any law in controllers.laws."""
 
-import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
@@ -58,6 +57,3 @@ class PathTrackingController(LeafSystem):
         """Path progress [mm] in this system's context."""
         return float(context.get_discrete_state(self._state).get_value()[0])
 
-
-def set_initial_progress(controller: PathTrackingController, context, s: float = 0.0) -> None:
-    context.get_mutable_discrete_state(0).SetFromVector(np.array([s, 0.0, 0.0]))

@@ -72,10 +72,7 @@ class PenetrationCost:
     margin_mm: float = 0.5
     name: str = "penetration"
 
-    def __post_init__(self):
-        object.__setattr__(self, "_signed", self.field.distance_mm - self.field.depth_mm)
-
     def integrand(self, x, y):
-        sd, gx, gy = self.field.grid.bilinear_with_gradient(self._signed, x, y)
+        sd, gx, gy = self.field.grid.bilinear_with_gradient(self.field.signed_mm, x, y)
         short = np.maximum(0.0, self.field.clearance_mm + self.margin_mm - sd)
         return short**2, -2 * short * gx, -2 * short * gy

@@ -26,7 +26,7 @@ class ClearanceField:
 
     grid: Grid
     distance_mm: np.ndarray  # >= 0, 0 on Avoid pixels
-    depth_mm: np.ndarray  # inside Avoid: distance to the nearest free pixel centre; 0 outside
+    signed_mm: np.ndarray  # distance outside Avoid, minus the depth (to the nearest free centre) inside
     cspace: np.ndarray  # bool, True = closer than D_c to Avoid
     clearance_mm: float  # D_c
 
@@ -36,7 +36,7 @@ class ClearanceField:
 
     def signed_distance_at(self, x, y) -> np.ndarray:
         """Distance to Avoid outside it, minus the penetration depth inside it [mm]."""
-        return self.grid.sample_bilinear(self.distance_mm - self.depth_mm, x, y)
+        return self.grid.sample_bilinear(self.signed_mm, x, y)
 
 
 def disk_kernel(radius_px: float) -> np.ndarray:
@@ -67,4 +67,4 @@ def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceFie
         distance = np.full(avoid.shape, 2.0 * np.hypot(grid.width_mm, grid.height_mm))
         depth = np.zeros(avoid.shape)
     cspace = configuration_space(avoid, clearance_mm, grid.mm_per_px)
-    return ClearanceField(grid, distance, depth, cspace, float(clearance_mm))
+    return ClearanceField(grid, distance, distance - depth, cspace, float(clearance_mm))

@@ -74,11 +74,6 @@ class ProbeTip(LeafSystem):
     def _state(self, context):
         return ProbeState(context.get_continuous_state_vector().CopyToVector())
 
-    def position(self, context) -> tuple[float, float]:
-        """Tip (x, y) [mm] in this system's context."""
-        v = context.get_continuous_state_vector()
-        return v.GetAtIndex(0), v.GetAtIndex(1)
-
     def DoCalcTimeDerivatives(self, context, derivatives):
         s = self._state(context)
         v = self.params.speed

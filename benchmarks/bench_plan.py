@@ -19,7 +19,7 @@ from planner.fan import METHODS, plan
 from planner.scenario import build_query, load_scenario, validate_query
 from sting_sim.paths import DATA
 
-SCENARIOS = [DATA / "scenarios" / "default.toml", DATA / "scenarios" / "paper.toml"]
+SCENARIOS = [DATA / "scenarios" / f"{name}.toml" for name in ("default", "left", "paper")]
 
 
 def load(path):

@@ -26,9 +26,9 @@ METHODS = ("sting", "paper", "thompson", "cubic")
 VIOLATIONS = ("curvature", "curvature_rate", "collision")  # status precedence
 CLEARANCE_SPACING_MM = 0.25
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
-# on the bundled scenarios no cubic beyond 1.15x was ever made feasible, and each try costs
-# two constrained optimisations.
-DEFORM_SCREEN = 1.5
+# on the bundled scenarios, at kappa_max 0.01 and 0.0065, no cubic beyond 1.13x was ever made
+# feasible, and each try costs two constrained optimisations.
+DEFORM_SCREEN = 1.25
 
 
 @dataclass(frozen=True)

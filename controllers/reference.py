@@ -70,8 +70,10 @@ class PathReference:
                            float(polyval(self._dkappa, s)))
 
     def lateral_errors(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Distance [mm] of each point to the path polyline (for scoring a logged run): nearest
-        sample by a KD-tree, refined on the two segments that meet there."""
+        """Distance [mm] of each point to the path (for scoring a logged run): nearest sample by a
+        KD-tree, refined on the two segments that meet there. The first and last segments extend
+        as lines, so a tip a little past the end is scored by its lateral offset only, not by
+        how far it has gone on."""
         if self._tree is None:
             self._tree = cKDTree(np.column_stack([self.x, self.y]))
         x, y = np.asarray(x, float), np.asarray(y, float)
@@ -81,7 +83,8 @@ class PathReference:
             jj = np.clip(j, 0, last)
             ax, ay = self.x[jj], self.y[jj]
             dx, dy = self.x[jj + 1] - ax, self.y[jj + 1] - ay
-            t = np.clip(((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+            t = ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)
+            t = np.clip(t, np.where(jj == 0, -np.inf, 0.0), np.where(jj == last, np.inf, 1.0))
             d = np.hypot(ax + t * dx - x, ay + t * dy - y)
             best = np.where((j >= 0) & (j <= last), np.minimum(best, d), best)
         return best

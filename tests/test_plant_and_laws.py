@@ -95,3 +95,17 @@ def test_projection_finds_progress_and_signed_lateral_error():
     e = ref.errors(37.3, 0.8, 0.1, s_hint=35.0)
     assert e.s == pytest.approx(37.3, abs=1e-9) and e.e_y == pytest.approx(0.8) and e.e_theta == pytest.approx(0.1)
     assert ref.errors(60.0, -1.0, 0.0, s_hint=58.0).e_y == pytest.approx(-1.0)
+
+
+def test_lateral_error_is_the_normal_offset_even_past_the_ends():
+    path = CurvaturePath((0.0, 0.0, 0.3), np.array([0.002, -1e-5]), 100.0)
+    ref = PathReference(path)
+    smp = path.sample(0.5)
+    offset = np.random.default_rng(0).normal(0.0, 0.7, len(smp.s))
+    x, y = smp.x - np.sin(smp.theta) * offset, smp.y + np.cos(smp.theta) * offset
+    assert np.allclose(ref.lateral_errors(x, y), np.abs(offset), atol=1e-6)
+    end = path.sample(100.0)
+    beyond_x = end.x[-1] + 0.05 * np.cos(end.theta[-1]) - 0.2 * np.sin(end.theta[-1])
+    beyond_y = end.y[-1] + 0.05 * np.sin(end.theta[-1]) + 0.2 * np.cos(end.theta[-1])
+    # the last 0.05 mm segment's chord stands in for the end tangent: kappa h / 2 of angle, 1e-6 mm here
+    assert ref.lateral_errors(np.array([beyond_x]), np.array([beyond_y]))[0] == pytest.approx(0.2, abs=1e-5)

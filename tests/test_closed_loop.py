@@ -53,7 +53,8 @@ def assert_bounds(log, metrics):
 def test_nominal_model_tracks_within_a_tenth_of_a_millimetre(scenario, controller):
     log, m = run(scenario, controller, Disturbances())
     assert_bounds(log, m)
-    assert m["max_tracking_error_mm"] <= 0.1
+    assert m["max_tracking_error_mm"] <= 0.1  # the requirement
+    assert m["max_tracking_error_mm"] <= 2e-3  # what the loop achieves: catches accuracy regressions
     assert m["final_position_error_mm"] <= 0.1 and m["reached_target"] and m["passed"]
 
 

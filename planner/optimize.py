@@ -43,11 +43,13 @@ class OptimizeOutcome:
     cost: float
 
 
-def points_and_jacobian(start, coeffs, S, n_intervals):
-    """Positions at u_j = j / n_intervals of the path (s_j = S u_j) and their derivatives w.r.t.
-    p = [c_1 .. c_n, S]. x_j, y_j by 3-point Gauss-Legendre per interval; returns
-    (u (M+1,), x, y, dx_dp (M+1, n+1), dy_dp)."""
-    n1 = len(coeffs)
+def path_cost(start, coeffs, S, cost, n_intervals):
+    """int_0^S f(x(s), y(s)) ds by the trapezoid rule at s_j = S j / M (M = n_intervals), and its
+    gradient w.r.t. p = [c_1 .. c_n, S].
+
+    x_j, y_j come from 3-point Gauss-Legendre on each interval. Interval i moves every point after
+    it, so instead of forming d(x_j, y_j)/dp the gradient sums each interval's contribution
+    against the suffix sums of S omega_j (df/dx, df/dy) over those points (an adjoint pass)."""
     u = np.linspace(0.0, 1.0, n_intervals + 1)
     h = 1.0 / n_intervals
     s_nodes = S * (u[:-1, None] + h * (_GL3_T + 1) / 2)  # (M, 3)
@@ -55,31 +57,22 @@ def points_and_jacobian(start, coeffs, S, n_intervals):
     th_poly = theta_coeffs(start[2], coeffs)
     theta = polyval(th_poly, s_nodes)
     cos_w, sin_w = np.cos(theta) * wq, np.sin(theta) * wq
-    k = np.arange(1, n1)
-    P = s_nodes[..., None] ** (k + 1) / (k + 1)  # d theta(s) / d c_k, (M, 3, n)
-
-    def cumulate(values):  # per-interval sums -> cumulative values at u_0 .. u_M
-        return np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(values, axis=0)])
-
-    x = start[0] + cumulate(cos_w.sum(axis=1))
-    y = start[1] + cumulate(sin_w.sum(axis=1))
-    dx_dc = cumulate(-(sin_w[..., None] * P).sum(axis=1))
-    dy_dc = cumulate((cos_w[..., None] * P).sum(axis=1))
-    theta_u = polyval(th_poly, S * u)
-    dx_dp = np.column_stack([dx_dc, u * np.cos(theta_u)])  # a point at s = S u moves along the path
-    dy_dp = np.column_stack([dy_dc, u * np.sin(theta_u)])
-    return u, x, y, dx_dp, dy_dp
-
-
-def path_cost(start, coeffs, S, cost, n_intervals):
-    """int_0^S f ds by the trapezoid rule on n_intervals, and its gradient w.r.t. p."""
-    u, x, y, dx_dp, dy_dp = points_and_jacobian(start, coeffs, S, n_intervals)
+    x = start[0] + np.concatenate([[0.0], np.cumsum(cos_w.sum(axis=1))])
+    y = start[1] + np.concatenate([[0.0], np.cumsum(sin_w.sum(axis=1))])
     f, fx, fy = cost.integrand(x, y)
-    omega = np.full(len(u), 1.0 / n_intervals)
+    omega = np.full(len(u), h)
     omega[[0, -1]] /= 2
     value = S * omega @ f
-    grad = S * (omega * fx) @ dx_dp + S * (omega * fy) @ dy_dp
-    grad[-1] += omega @ f
+    # suffix sums over the points after interval i: A_i = sum_{j > i} S omega_j df/dx(x_j, y_j)
+    a, b = S * omega * fx, S * omega * fy
+    A, B = np.cumsum(a[::-1])[::-1][1:], np.cumsum(b[::-1])[::-1][1:]
+    k = np.arange(1, len(coeffs))
+    P = s_nodes[..., None] ** (k + 1) / (k + 1)  # d theta(s) / d c_k at the nodes, (M, 3, n)
+    weight = cos_w * B[:, None] - sin_w * A[:, None]  # d cost / d theta at each node
+    grad = np.empty(len(coeffs))
+    grad[:-1] = np.einsum("mq,mqk->k", weight, P)
+    theta_u = polyval(th_poly, S * u)  # d s_j / d S = u_j: a point moves along the path
+    grad[-1] = omega @ f + u @ (a * np.cos(theta_u) + b * np.sin(theta_u))
     return value, grad
 
 

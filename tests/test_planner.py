@@ -105,3 +105,25 @@ def test_window_is_a_normalised_gaussian_and_thompson_sums_components():
     d1 = np.hypot(x - 10.5, y - (60 - 10.5))
     d2 = np.hypot(x - 50.5, y - (60 - 50.5))
     assert tk.integrand(np.array([x]), np.array([y]))[0][0] == pytest.approx(1 / d1 + 1 / d2)
+
+
+@pytest.mark.parametrize("which", ["penetration", "l_new"])
+def test_path_cost_gradient_matches_central_differences(which):
+    from planner.optimize import path_cost
+
+    cost = PenetrationCost(FIELD) if which == "penetration" else window_cost(FIELD)
+    start = (15.0, 58.0, 0.0)
+    coeffs = np.array([0.0, 4e-4, -8e-6, 5e-8, -1e-10])
+    S = 92.0
+    value, grad = path_cost(start, coeffs, S, cost, 90)
+    assert value > 0
+    for i in range(len(coeffs)):  # p = [c_1 .. c_4, S]
+        step = 1e-6 * (abs(coeffs[i + 1]) if i < 4 else S)
+        up, down = coeffs.copy(), coeffs.copy()
+        if i < 4:
+            up[i + 1] += step
+            down[i + 1] -= step
+            fd = (path_cost(start, up, S, cost, 90)[0] - path_cost(start, down, S, cost, 90)[0]) / (2 * step)
+        else:
+            fd = (path_cost(start, coeffs, S + step, cost, 90)[0] - path_cost(start, coeffs, S - step, cost, 90)[0]) / (2 * step)
+        assert grad[i] == pytest.approx(fd, rel=1e-3)

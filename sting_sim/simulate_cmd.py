@@ -3,6 +3,7 @@ sim.json ("sting-sim/1"), tracking.png and recording.html. Exit 0 when the run p
 ran but did not pass, 2 on bad input."""
 
 import math
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -112,6 +113,7 @@ def run_and_write(plan_path, out: Path, probe: ProbeModel, config: RunConfig, di
     from sting_sim.recording import write_recording
 
     plan, riskmap = load_plan_and_map(plan_path)
+    warn_if_untrackable(plan, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     reference = PathReference(plan.path)
     log = simulate(plan.path, probe, riskmap.grid, config, dist, reference)
@@ -139,6 +141,21 @@ def print_metrics(metrics: dict, out: Path) -> None:
           f"bound violations {m['bound_violations']}")
     for name in ("sim.json", "tracking.png", "recording.html"):
         print(f"wrote {out / name}")
+
+
+def robust_kappa(probe: ProbeModel) -> float:
+    """The largest curvature [1/mm] the controller can still reach in tissue
+    `gain_uncertainty` softer, once its command is clipped for tissue that much stiffer."""
+    u = probe.gain_uncertainty
+    return probe.kappa_max_per_mm * (1 - u) / (1 + u)
+
+
+def warn_if_untrackable(plan: LoadedPlan, probe: ProbeModel) -> None:
+    peak = plan.record["candidates"][plan.record["selected"]]["max_abs_kappa"]
+    if peak > robust_kappa(probe):
+        print(f"sting-sim: note: the plan's peak curvature {peak:.4f} /mm exceeds {robust_kappa(probe):.4f} /mm, "
+              f"the most the controller can guarantee across a +-{probe.gain_uncertainty:.0%} tissue gain; "
+              f"plan with --kappa-max {robust_kappa(probe) * 0.975:.4f} for robust tracking", file=sys.stderr)
 
 
 def run_simulate(args) -> int:

@@ -110,6 +110,17 @@ def test_bad_simulate_input_one_line_exit_2_nothing_written(cli, demo, tmp_path,
     assert not target.exists()
 
 
+def test_a_plan_beyond_the_robust_curvature_gets_one_note(cli, tmp_path):
+    plan_dir = tmp_path / "plan"
+    proc = cli("plan", "--scenario", ROOT / "data/scenarios/default.toml", "--kappa-max", "0.01",
+               "--theta-range=-1.72:-1.70:3", "--out", plan_dir)
+    assert proc.returncode == 0, proc.stderr
+    proc = cli("simulate", "--plan", plan_dir / "plan.json", "--out", tmp_path / "sim")
+    assert proc.returncode in (0, 4)
+    notes = proc.stderr.strip().splitlines()
+    assert len(notes) == 1 and "exceeds 0.0067 /mm" in notes[0] and "--kappa-max 0.0065" in notes[0]
+
+
 def test_changed_map_is_refused(cli, demo, tmp_path):
     _, out = demo
     plan = json.loads((out / "plan.json").read_text())

@@ -127,3 +127,15 @@ def test_path_cost_gradient_matches_central_differences(which):
         else:
             fd = (path_cost(start, coeffs, S + step, cost, 90)[0] - path_cost(start, coeffs, S - step, cost, 90)[0]) / (2 * step)
         assert grad[i] == pytest.approx(fd, rel=1e-3)
+
+
+def test_arrival_curvatures_multiply_the_fan_and_each_candidate_arrives_with_its_own():
+    query = dataclasses.replace(QUERY, thetas=tuple(np.linspace(-0.3, 0.3, 7)), arrival_kappas=(0.0, 0.004))
+    result = plan(query, DISK_MAP, FIELD)
+    assert len(result.candidates) == 14
+    assert sorted({c.kappa_T for c in result.candidates}) == [0.0, 0.004]
+    for c in result.candidates:
+        if c.status == "feasible":
+            end = integrate_dop853(c.path.start, c.path.coeffs, c.path.length)
+            assert abs(end[3] - c.kappa_T) <= 1e-12 and abs(end[2] - c.theta_T) <= 1e-9
+    assert any(c.status == "feasible" and c.kappa_T == 0.004 for c in result.candidates)

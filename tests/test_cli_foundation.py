@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_one_line_error
 
 
 def test_import_planner_does_not_import_drake():
@@ -59,15 +59,13 @@ def test_batch_keeps_order_and_isolates_bad_entries(cli, tmp_path):
 ])
 def test_bad_input_gives_one_line_and_exit_2(cli, args, words):
     out = cli(*args)
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0] and "Traceback" not in out.stderr
+    assert_one_line_error(out, words)
 
 
 def test_malformed_batch_json_writes_nothing(cli, tmp_path):
     (tmp_path / "in.json").write_text("[{")
     out = cli("spiral", "--batch", tmp_path / "in.json", "--out", tmp_path / "out.json")
-    assert out.returncode == 2 and "malformed JSON" in out.stderr
+    assert_one_line_error(out, "malformed JSON")
     assert not (tmp_path / "out.json").exists()
 
 

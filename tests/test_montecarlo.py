@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from sting_sim.montecarlo import Spreads, draw, wilson_interval
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_one_line_error
 
 SCENARIO = ROOT / "data" / "scenarios" / "default.toml"
 
@@ -121,7 +121,7 @@ def test_unknown_montecarlo_key_in_the_scenario_is_rejected(cli, tmp_path):
     text = text.replace('"../maps/', f'"{SCENARIO.parent.parent}/maps/').replace('"../../models/', f'"{ROOT}/models/')
     (tmp_path / "s.toml").write_text(text)
     proc = cli("montecarlo", "--scenario", tmp_path / "s.toml", "--runs", "2", "--quiet", "--out", tmp_path / "o")
-    assert proc.returncode == 2 and "gain_eror_std" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert_one_line_error(proc, "gain_eror_std")
 
 
 @pytest.mark.parametrize("extra, words", [
@@ -134,7 +134,5 @@ def test_unknown_montecarlo_key_in_the_scenario_is_rejected(cli, tmp_path):
 def test_bad_montecarlo_input_one_line_exit_2(cli, tmp_path, extra, words):
     out = tmp_path / "out"
     proc = cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", out, *extra)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert_one_line_error(proc, words)
     assert not out.exists()

@@ -9,7 +9,7 @@ import pytest
 
 from planner.errors import InputError
 from planner.scenario import load_scenario
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_one_line_error
 
 SCENARIOS = ROOT / "data" / "scenarios"
 
@@ -97,9 +97,7 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
 def test_bad_plan_input_one_line_exit_2_and_no_files(cli, tmp_path, extra, words):
     out = tmp_path / "out"
     proc = cli("plan", "--scenario", SCENARIOS / "default.toml", "--out", out, *extra)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert_one_line_error(proc, words)
     assert not out.exists()
 
 

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_one_line_error
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -104,9 +104,7 @@ def test_bad_simulate_input_one_line_exit_2_nothing_written(cli, demo, tmp_path,
             args[i] = str(out / "plan.json")
     target = tmp_path / "out"
     proc = cli("simulate", *args, "--out", target)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], proc.stderr
+    assert_one_line_error(proc, words)
     assert not target.exists()
 
 
@@ -127,7 +125,7 @@ def test_changed_map_is_refused(cli, demo, tmp_path):
     plan["map"]["sha256"] = "0" * 64
     (tmp_path / "p.json").write_text(json.dumps(plan))
     proc = cli("simulate", "--plan", tmp_path / "p.json", "--out", tmp_path / "o")
-    assert proc.returncode == 2 and "changed since it was planned" in proc.stderr
+    assert_one_line_error(proc, "changed since it was planned")
 
 
 def test_simulate_does_not_import_drake_for_planning_commands():

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 from sting_sim import montecarlo as mc
 from sting_sim import montecarlo_cmd
-from sting_sim.paths import DATA
+from planner.bundled import DATA
 
 
 def timed(tasks, jobs):

@@ -17,7 +17,7 @@ import numpy as np
 from planner import build_clearance_field, load_probe, load_riskmap
 from planner.fan import METHODS, plan
 from planner.scenario import build_query, load_scenario, validate_query
-from sting_sim.paths import DATA
+from planner.bundled import DATA
 
 SCENARIOS = [DATA / "scenarios" / f"{name}.toml" for name in ("default", "left", "paper")]
 

@@ -17,7 +17,7 @@ from planner import build_clearance_field, load_probe, load_riskmap
 from planner.fan import plan
 from planner.scenario import build_query, load_scenario
 from sting_sim.diagram import Disturbances
-from sting_sim.paths import DATA
+from planner.bundled import DATA
 from sting_sim.run import DEFAULT_PERIOD_S, RunConfig, actuator_model, simulate
 
 

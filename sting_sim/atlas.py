@@ -27,7 +27,7 @@ from scipy import ndimage as ndi
 
 from planner.cspace import disk_kernel
 from planner.errors import InputError
-from planner.riskmap import RiskMap, save_riskmap
+from planner.riskmap import RiskMap
 
 SIZE_PX = 200
 X_OFFSET_MM, Z_OFFSET_MM = 100.0, 96.0
@@ -142,14 +142,3 @@ def build_riskmap(mni_y: float) -> RiskMap:
     provenance = f"MNI ICBM152 2009a sym, coronal slice MNI y = {mni_y:g} mm. " + NOTICE
     return RiskMap(levels=classify(t1, gm, wm), mm_per_px=1.0, provenance=provenance)
 
-
-def run(mni_y: float, out: Path) -> int:
-    """`sting-sim riskmap`: build the slice and write PNG + sidecar atomically."""
-    if out.suffix.lower() != ".png":
-        raise InputError(f"--out must name a .png file, got {out}")
-    riskmap = build_riskmap(mni_y)
-    save_riskmap(riskmap, out)
-    counts = np.bincount(riskmap.levels.ravel(), minlength=256)[[0, 51, 102, 153, 204, 255]]
-    print(f"wrote {out} ({SIZE_PX} x {SIZE_PX} mm) and {out.with_suffix('.toml').name}; "
-          f"pixels per level: {', '.join(str(c) for c in counts)}")
-    return 0

@@ -105,7 +105,7 @@ def _context(scenario_path: str):
     from planner.probe import load_probe
     from planner.riskmap import load_riskmap
     from planner.scenario import build_query, load_scenario
-    from sting_sim.paths import DEFAULT_PROBE
+    from planner.bundled import DEFAULT_PROBE
 
     scenario = load_scenario(scenario_path)
     probe = load_probe(scenario.probe_path or DEFAULT_PROBE)

@@ -72,7 +72,7 @@ def test_malformed_batch_json_writes_nothing(cli, tmp_path):
 def test_committed_default_map_is_what_riskmap_builds(cli, tmp_path):
     pytest.importorskip("nilearn", reason="nilearn is part of the test extra")
     from planner.riskmap import load_riskmap
-    from sting_sim.paths import DEFAULT_MAP
+    from planner.bundled import DEFAULT_MAP
 
     out = cli("riskmap", "--mni-y", "-8", "--out", tmp_path / "y-8.png")
     assert out.returncode == 0, out.stderr

@@ -9,7 +9,7 @@ from planner import build_clearance_field, load_probe, load_riskmap
 from planner.fan import plan
 from planner.scenario import build_query, load_scenario
 from sting_sim.diagram import Disturbances
-from sting_sim.paths import DATA, DEFAULT_PROBE
+from planner.bundled import DATA, DEFAULT_PROBE
 from sting_sim.run import RunConfig, simulate
 from sting_sim.scoring import score
 

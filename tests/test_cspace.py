@@ -58,7 +58,7 @@ def test_signed_distance_is_negative_inside_avoid():
 
 def test_probe_clearance_is_radius_plus_control_error():
     from planner.probe import load_probe
-    from sting_sim.paths import DEFAULT_PROBE
+    from planner.bundled import DEFAULT_PROBE
 
     probe = load_probe(DEFAULT_PROBE)
     assert probe.clearance_mm == 4.0

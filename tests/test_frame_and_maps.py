@@ -93,7 +93,7 @@ def test_missing_corrupt_and_bad_sidecar(tmp_path):
 
 
 def test_bundled_default_map_has_all_six_levels():
-    from sting_sim.paths import DEFAULT_MAP
+    from planner.bundled import DEFAULT_MAP
 
     m = load_riskmap(DEFAULT_MAP)
     assert m.levels.shape == (200, 200)

@@ -10,7 +10,7 @@ import numpy as np
 from planner.errors import InputError
 from planner.io import atomic_write_json, read_json
 from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
-from sting_sim.cli_args import finite_or_none
+from sting_sim.cli.args import finite_or_none
 
 
 def result_record(result: SpiralResult) -> dict:

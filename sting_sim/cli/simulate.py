@@ -19,7 +19,7 @@ from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import load_riskmap
 from sting_sim.diagram import Disturbances
-from sting_sim.paths import DEFAULT_PROBE
+from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
 from sting_sim.scoring import score
 
@@ -172,11 +172,11 @@ def run_demo(args) -> int:
     """Plan the default scenario and follow it with the default controller, nominal tissue."""
     from types import SimpleNamespace
 
-    from sting_sim import plan_cmd
-    from sting_sim.paths import DATA
+    from sting_sim.cli import plan as plan_cmd
+    from planner.bundled import DEFAULT_SCENARIO
 
     out = Path(args.out)
-    plan_args = SimpleNamespace(scenario=str(DATA / "scenarios" / "default.toml"), out=str(out), map=None,
+    plan_args = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), out=str(out), map=None,
                                 probe=None, start=None, target=None, theta_range=None, weights=None,
                                 kappa_max=None, method=None, weights_figure=False)
     result = plan_cmd.plan_and_write(plan_args, table=False)

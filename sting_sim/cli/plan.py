@@ -15,8 +15,8 @@ from planner.probe import load_probe
 from planner.riskmap import load_riskmap
 from planner.scenario import (Scenario, build_query, linspace_thetas, load_scenario,
                               validate_query, with_overrides)
-from sting_sim.cli_args import parse_floats
-from sting_sim.paths import DEFAULT_PROBE
+from sting_sim.cli.args import parse_floats
+from planner.bundled import DEFAULT_PROBE
 
 NO_FEASIBLE_EXIT = 3
 DEFAULT_FAN_HALF_WIDTH = 0.6  # rad either side of the chord direction, without a scenario

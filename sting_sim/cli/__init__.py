@@ -1,22 +1,36 @@
 """The `sting-sim` command. Each subcommand imports only what it needs (Drake only to simulate)."""
 
 import argparse
+import re
 import sys
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from planner.errors import InputError
-from sting_sim.cli_args import parse_floats
+from sting_sim.cli.args import parse_floats
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors and exit code 2 (its default prints the usage as well)."""
+    """argparse with one-line errors and exit code 2 (its default prints the usage as well), and
+    values that start with a negative number taken as values: `--start -5,3,0,0`."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")  # argparse's own takes only '-5' or '-.5'
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _version() -> str:
+    try:
+        return version("sting-sim")
+    except PackageNotFoundError:  # running from a checkout that was never installed
+        return "unknown"
+
+
 def _cmd_spiral(args) -> int:
-    from sting_sim import spiral_cmd
+    from sting_sim.cli import spiral as spiral_cmd
 
     if args.batch:
         if args.start or args.goal:
@@ -30,31 +44,31 @@ def _cmd_spiral(args) -> int:
 
 
 def _cmd_riskmap(args) -> int:
-    from sting_sim import atlas
+    from sting_sim.cli import riskmap as riskmap_cmd
 
-    return atlas.run(args.mni_y, Path(args.out))
+    return riskmap_cmd.run(args)
 
 
 def _cmd_plan(args) -> int:
-    from sting_sim import plan_cmd
+    from sting_sim.cli import plan as plan_cmd
 
     return plan_cmd.run(args)
 
 
 def _cmd_simulate(args) -> int:
-    from sting_sim import simulate_cmd
+    from sting_sim.cli import simulate as simulate_cmd
 
     return simulate_cmd.run_simulate(args)
 
 
 def _cmd_demo(args) -> int:
-    from sting_sim import simulate_cmd
+    from sting_sim.cli import simulate as simulate_cmd
 
     return simulate_cmd.run_demo(args)
 
 
 def _cmd_montecarlo(args) -> int:
-    from sting_sim import montecarlo_cmd
+    from sting_sim.cli import montecarlo as montecarlo_cmd
 
     return montecarlo_cmd.run(args)
 
@@ -72,9 +86,9 @@ def _add_disturbance_options(p) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
-        "bottom-left corner, x right, y up, heading counter-clockwise from +x. Negative numbers "
-        "need '=': --start=-5,3,0,0."))
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+        "bottom-left corner, x right, y up, heading counter-clockwise from +x."))
+    parser.add_argument("--version", action="version", version=f"sting-sim {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("spiral", help="solve a cubic curvature spiral between two postures",
                        description="Solve kappa(s) = k0 + a s + b s^2 + c s^3 meeting both end postures.")
@@ -157,7 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # a bare `sting-sim` lists the commands
+        parser.print_help()
+        return 0
     try:
         return args.func(args)
     except InputError as exc:

@@ -20,7 +20,7 @@ from planner.probe import load_probe
 from planner.riskmap import load_riskmap
 from planner.scenario import build_query, load_scenario, validate_query
 from sting_sim import montecarlo as mc
-from sting_sim.paths import DEFAULT_PROBE
+from planner.bundled import DEFAULT_PROBE
 
 INTERRUPTED_EXIT = 130
 

@@ -10,8 +10,8 @@ import time
 from types import SimpleNamespace
 
 from sting_sim import montecarlo as mc
-from sting_sim import montecarlo_cmd
-from planner.bundled import DATA
+from planner.bundled import DEFAULT_SCENARIO
+from sting_sim.cli import montecarlo as montecarlo_cmd
 
 
 def timed(tasks, jobs):
@@ -25,7 +25,7 @@ def main():
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--skip-serial", action="store_true", help="only the 2-worker run")
     args = parser.parse_args()
-    ns = SimpleNamespace(scenario=str(DATA / "scenarios" / "default.toml"), runs=args.runs, seed=0, jobs=2,
+    ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), runs=args.runs, seed=0, jobs=2,
                          controller=["chained"], **{name: None for name in mc.SPREAD_NAMES})
     t0 = time.perf_counter()
     scenario, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)

@@ -14,29 +14,19 @@ import time
 
 import numpy as np
 
-from planner import build_clearance_field, load_probe, load_riskmap
-from planner.fan import METHODS, plan
-from planner.scenario import build_query, load_scenario, validate_query
-from planner.bundled import DATA
+from planner import Workspace, plan
+from planner.fan import METHODS
 
-SCENARIOS = [DATA / "scenarios" / f"{name}.toml" for name in ("default", "left", "paper")]
+SCENARIOS = ("default", "left", "paper")
 
 
-def load(path):
-    scenario = load_scenario(path)
-    riskmap = load_riskmap(scenario.map_path)
-    query = build_query(scenario, load_probe(scenario.probe_path))
-    return riskmap, query
-
-
-def stage_times(riskmap, query, repeats):
+def stage_times(ws, query, repeats):
     totals, stages = [], {}
     for _ in range(repeats):
         t0 = time.perf_counter()
-        field_ = build_clearance_field(riskmap, query.clearance_mm)
+        ws = Workspace(ws.riskmap, ws.probe, ws.scenario)  # builds the configuration space and field
         t_cspace = time.perf_counter() - t0
-        validate_query(query, riskmap, field_)
-        result = plan(query, riskmap, field_)
+        result = plan(query, ws)
         totals.append(time.perf_counter() - t0)
         for name, t in [("configuration space + distance field", t_cspace), *result.timings_s.items()]:
             stages.setdefault(name, []).append(t)
@@ -45,14 +35,14 @@ def stage_times(riskmap, query, repeats):
 
 def method_table():
     print(f"{'scenario':10s} " + " ".join(f"{m:>10s}" for m in METHODS) + "   (feasible of candidates)")
-    for path in SCENARIOS:
-        riskmap, query = load(path)
-        field_ = build_clearance_field(riskmap, query.clearance_mm)
+    for name in SCENARIOS:
+        ws = Workspace.from_scenario(name)
+        query = ws.query()
         counts = []
         for method in METHODS:
-            result = plan(dataclasses.replace(query, method=method), riskmap, field_)
+            result = plan(dataclasses.replace(query, method=method), ws)
             counts.append(f"{sum(c.status == 'feasible' for c in result.candidates)}/{len(result.candidates)}")
-        print(f"{path.stem:10s} " + " ".join(f"{c:>10s}" for c in counts))
+        print(f"{name:10s} " + " ".join(f"{c:>10s}" for c in counts))
 
 
 def ompl_baseline(riskmap, query, field_, theta_T, seconds=1.0):
@@ -113,8 +103,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    riskmap, query = load(SCENARIOS[0])
-    total, stages, result = stage_times(riskmap, query, args.repeats)
+    ws = Workspace.from_scenario(SCENARIOS[0])
+    query = ws.query()
+    total, stages, result = stage_times(ws, query, args.repeats)
     print(f"default.toml, {len(query.thetas)} headings, method {query.method}: median {total * 1e3:.0f} ms "
           f"over {args.repeats} runs (goal <= 100 ms, {total / 0.1:.1f}x the goal)")
     for name, t in stages.items():
@@ -125,8 +116,7 @@ def main():
     print()
     method_table()
     print()
-    field_ = build_clearance_field(riskmap, query.clearance_mm)
-    ompl_baseline(riskmap, query, field_, chosen.theta_T)
+    ompl_baseline(ws.riskmap, query, ws.field, chosen.theta_T)
 
 
 if __name__ == "__main__":

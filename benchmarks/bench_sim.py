@@ -13,11 +13,8 @@ import numpy as np
 
 from controllers.laws import LawState, make_law, offset_rate_command
 from controllers.reference import PathReference
-from planner import build_clearance_field, load_probe, load_riskmap
-from planner.fan import plan
-from planner.scenario import build_query, load_scenario
+from planner import Workspace, plan
 from sting_sim.diagram import Disturbances
-from planner.bundled import DATA
 from sting_sim.run import DEFAULT_PERIOD_S, RunConfig, actuator_model, simulate
 
 
@@ -50,11 +47,9 @@ def main():
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--controller", default="chained")
     args = parser.parse_args()
-    scenario = load_scenario(DATA / "scenarios" / "default.toml")
-    probe = load_probe(scenario.probe_path)
-    riskmap = load_riskmap(scenario.map_path)
-    query = build_query(scenario, probe)
-    path = plan(query, riskmap, build_clearance_field(riskmap, probe.clearance_mm)).selected_candidate.path
+    ws = Workspace.from_scenario("default")
+    probe, riskmap = ws.probe, ws.riskmap
+    path = plan(ws.query(), ws).selected_candidate.path
     reference = PathReference(path)
     config = RunConfig(controller=args.controller)
 

@@ -23,7 +23,9 @@ from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
 
 METHODS = ("sting", "paper", "thompson", "cubic")
-VIOLATIONS = ("curvature", "curvature_rate", "collision")  # status precedence
+FEASIBLE, NO_CONVERGENCE = "feasible", "no_convergence"
+CURVATURE, CURVATURE_RATE, COLLISION = VIOLATIONS = ("curvature", "curvature_rate", "collision")  # precedence
+STATUSES = (FEASIBLE, *VIOLATIONS, NO_CONVERGENCE)  # a candidate's status is one of these
 CLEARANCE_SPACING_MM = 0.25
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
 # on the bundled scenarios, at kappa_max 0.01 and 0.0065, no cubic beyond 1.13x was ever made
@@ -85,7 +87,7 @@ class PlanResult:
     def failure_summary(self) -> str:
         """Why no candidate is feasible: how many failed each way."""
         counts = {v: sum(v in c.violations for c in self.candidates) for v in VIOLATIONS}
-        counts["no_convergence"] = sum(c.status == "no_convergence" for c in self.candidates)
+        counts[NO_CONVERGENCE] = sum(c.status == NO_CONVERGENCE for c in self.candidates)
         parts = [f"{n} of {len(self.candidates)} {name}" for name, n in counts.items() if n]
         return "no feasible candidate: " + ", ".join(parts)
 
@@ -104,11 +106,11 @@ def evaluate(path: CurvaturePath, riskmap: RiskMap, field_: ClearanceField, quer
     risk = float(np.sum((r[1:] + r[:-1]) / 2 * np.diff(samples.s)))
     violations = []
     if max_k > query.kappa_max:
-        violations.append("curvature")
+        violations.append(CURVATURE)
     if max_dk > query.dkappa_max:
-        violations.append("curvature_rate")
+        violations.append(CURVATURE_RATE)
     if clearance.min() < query.clearance_mm:
-        violations.append("collision")
+        violations.append(COLLISION)
     metrics = dict(length=path.length, min_clearance_mm=float(clearance.min()), risk=risk,
                    max_abs_kappa=max_k, max_abs_dkappa=max_dk)
     return tuple(violations), metrics
@@ -116,7 +118,7 @@ def evaluate(path: CurvaturePath, riskmap: RiskMap, field_: ClearanceField, quer
 
 def _candidate(theta_T, kappa_T, path, stage, riskmap, field_, query):
     violations, metrics = evaluate(path, riskmap, field_, query)
-    status = violations[0] if violations else "feasible"
+    status = violations[0] if violations else FEASIBLE
     return Candidate(theta_T, kappa_T, status, violations, path, stage, **metrics)
 
 
@@ -146,7 +148,7 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
         warm = retarget(neighbour.path, goal)
         if warm is not None:
             new = _candidate(cand.theta_T, cand.kappa_T, warm, cost.name, riskmap, field_, query)
-            if new.status == "feasible":
+            if new.status == FEASIBLE:
                 return new
             init, orders = warm, orders[orders.index(neighbour.path.order):]
     for order in orders:
@@ -154,7 +156,7 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
         if not outcome.success:
             continue
         new = _candidate(cand.theta_T, cand.kappa_T, outcome.path, cost.name, riskmap, field_, query)
-        if new.status == "feasible":
+        if new.status == FEASIBLE:
             return new
         if len(new.violations) <= len(best.violations):
             best = new
@@ -163,10 +165,10 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
 
 
 def _worth_deforming(c: Candidate, query: PlanQuery) -> bool:
-    if c.path is None or c.status == "feasible":
+    if c.path is None or c.status == FEASIBLE:
         return False
     if query.method != "sting":
-        return "collision" in c.violations
+        return COLLISION in c.violations
     excess = max(c.max_abs_kappa / query.kappa_max, c.max_abs_dkappa / query.dkappa_max)
     return excess <= DEFORM_SCREEN
 
@@ -175,7 +177,7 @@ def select(candidates: list[Candidate], weights) -> tuple[list[Candidate], int |
     """Eq. 10 over the feasible candidates: C = a phi/max phi + b (1 - psi/max psi) + g eta/max eta
     (phi length, psi minimum clearance, eta accumulated risk). Returns candidates with `cost` set
     and the index of the minimum (the first on ties), or None when none is feasible."""
-    feasible = [i for i, c in enumerate(candidates) if c.status == "feasible"]
+    feasible = [i for i, c in enumerate(candidates) if c.status == FEASIBLE]
     if not feasible:
         return candidates, None
     alpha, beta, gamma = weights
@@ -193,8 +195,9 @@ def select(candidates: list[Candidate], weights) -> tuple[list[Candidate], int |
     return out, feasible[int(np.argmin(cost))]
 
 
-def plan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) -> PlanResult:
-    """Plan the fan of `query` on a validated map and clearance field (see planner.scenario)."""
+def plan_fan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) -> PlanResult:
+    """Plan the fan of a query already validated for this map and clearance field: the library's
+    front door, planner.plan, validates and then calls this."""
     timings = {}
     t0 = time.perf_counter()
     kappas = query.arrival_kappas or (query.target[2],)
@@ -209,7 +212,7 @@ def plan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) 
         if res.success:
             candidates.append(_candidate(th, k, res.path, "cubic", riskmap, field_, query))
         else:
-            candidates.append(Candidate(th, k, "no_convergence", (), None, "cubic"))
+            candidates.append(Candidate(th, k, NO_CONVERGENCE, (), None, "cubic"))
     timings["evaluate_cubics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -220,7 +223,7 @@ def plan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) 
             if _worth_deforming(c, query):
                 neighbour = previous if previous is not None and previous.stage != "cubic" else None
                 candidates[i] = _deform(c, query, cost, riskmap, field_, neighbour)
-            previous = candidates[i] if candidates[i].status == "feasible" else None
+            previous = candidates[i] if candidates[i].status == FEASIBLE else None
     timings["obstacle_optimisation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

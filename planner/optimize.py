@@ -8,7 +8,7 @@ Method: SLSQP (scipy) with analytic gradients on scaled variables z = [c_k L^(k+
 (L the chord), started from a lower-order solution padded with zeros; then a few minimum-norm
 Newton steps on the end-point equalities alone, so the end point meets the cubic solver's
 tolerance. Converged means SLSQP reported success (its KKT test at ftol) and the polished end
-point is within 1e-9 mm, 1e-9 rad and 1e-12 /mm. The caller re-checks the curvature bounds
+point is within planner.spiral's ACCEPT_* tolerances (1e-9 mm, 1e-9 rad, 1e-12 /mm). The caller re-checks the curvature bounds
 exactly and the clearance by dense sampling.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from planner.curvature_path import CurvaturePath, end_state_and_jacobian, polyder, polyval, theta_coeffs
-from planner.spiral import wrap_angle
+from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD, wrap_angle
 
 _GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
 BOUND_MARGIN = 0.995  # curvature constraints at 99.5 % of the bound, for the exact re-check
@@ -180,7 +180,7 @@ def _polish(start, target, coeffs, S, steps=8):
         end, J = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
         r = end[0] - target
         r[2] = wrap_angle(r[2])
-        if np.abs(r[:2]).max() <= 1e-10 and abs(r[2]) <= 1e-11 and abs(r[3]) <= 1e-13:
+        if np.abs(r[:2]).max() <= TOL_MM and abs(r[2]) <= TOL_RAD and abs(r[3]) <= TOL_KAPPA:
             return coeffs, S, True
         col = np.append(S ** -np.arange(1.0, len(coeffs)), 1.0)  # scale c_k by S^-k, as in the cubic solver
         dq = np.linalg.lstsq(J[0] * col, -r, rcond=None)[0]
@@ -188,5 +188,5 @@ def _polish(start, target, coeffs, S, steps=8):
         S += dq[-1]
     end, _ = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
     r = end[0] - target
-    ok = np.abs(r[:2]).max() <= 1e-9 and abs(wrap_angle(r[2])) <= 1e-9 and abs(r[3]) <= 1e-12
+    ok = np.abs(r[:2]).max() <= ACCEPT_MM and abs(wrap_angle(r[2])) <= ACCEPT_RAD and abs(r[3]) <= ACCEPT_KAPPA
     return coeffs, S, bool(ok)

@@ -1,8 +1,6 @@
-"""Scenario files (data/scenarios/*.toml) and the validation of a plan query.
-
-All input checks for planning happen here, once, raising InputError with one line that names
-the problem; the numerical code after it assumes valid input. Paths inside a scenario are
-relative to the scenario file.
+"""Scenario files (data/scenarios/*.toml): read and type-checked here, raising InputError with
+one line that names the problem; the query they describe is validated against its map and probe
+by planner.workspace. Paths inside a scenario are relative to the scenario file.
 
     schema = "sting-scenario/1"
     name = "default"
@@ -18,15 +16,13 @@ relative to the scenario file.
 """
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from planner.cspace import ClearanceField
 from planner.errors import InputError
-from planner.fan import METHODS, PlanQuery
+from planner.fan import PlanQuery
 from planner.io import read_toml
 from planner.probe import ProbeModel
-from planner.riskmap import RiskMap
 
 _TOP = {"schema": str, "name": str, "description": str, "map": str, "probe": str,
         "start": dict, "target": dict, "fan": dict, "weights": dict, "solver": dict, "montecarlo": dict}
@@ -148,44 +144,3 @@ def build_query(scenario: Scenario, probe: ProbeModel) -> PlanQuery:
         dkappa_max=scenario.dkappa_max if scenario.dkappa_max is not None else probe.dkappa_max_per_mm2,
         clearance_mm=probe.clearance_mm, weights=scenario.weights,
         arrival_kappas=scenario.arrival_kappas, method=scenario.method, max_order=scenario.max_order)
-
-
-def validate_query(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField) -> PlanQuery:
-    """Raise InputError naming the first problem of `query` on this map; return it unchanged."""
-    numbers = [*query.start, *query.target, *query.thetas, *query.weights, query.kappa_max, query.dkappa_max]
-    if not all(math.isfinite(v) for v in numbers):
-        raise InputError("the query has a NaN or infinite value")
-    if query.method not in METHODS:
-        raise InputError(f"unknown method {query.method!r}; choose from {', '.join(METHODS)}")
-    if not 4 <= query.max_order <= 9:
-        raise InputError(f"max_order must be between 4 and 9, got {query.max_order}")
-    if query.kappa_max <= 0 or query.dkappa_max <= 0:
-        raise InputError("kappa_max and dkappa_max must be positive")
-    if not query.thetas:
-        raise InputError("the heading range is empty")
-    if any(b < a for a, b in zip(query.thetas, query.thetas[1:])):
-        raise InputError("the heading range is reversed")
-    if any(w < 0 for w in query.weights) or abs(sum(query.weights) - 1) > 1e-9:
-        raise InputError(f"weights must be >= 0 and sum to 1, got {query.weights}")
-    for name, (x, y), kappa in (("start", query.start[:2], query.start[3]),
-                                ("target", query.target[:2], query.target[2])):
-        if not riskmap.grid.contains(x, y):
-            raise InputError(f"{name} ({x:g}, {y:g}) mm is outside the map "
-                             f"(0..{riskmap.grid.width_mm:g} x 0..{riskmap.grid.height_mm:g} mm)")
-        clearance = float(field_.distance_at(x, y))
-        if clearance < query.clearance_mm:
-            row, col = riskmap.grid.pixel_index(x, y)
-            where = "inside an obstacle (Avoid)" if riskmap.avoid[row, col] else "too close to Avoid"
-            raise InputError(f"{name} ({x:g}, {y:g}) mm is {where}: clearance {clearance:.2f} mm "
-                             f"< required {query.clearance_mm:g} mm")
-        if abs(kappa) > query.kappa_max:
-            raise InputError(f"{name} curvature {kappa:g} /mm exceeds kappa_max {query.kappa_max:g} /mm")
-    for k in query.arrival_kappas or ():
-        if abs(k) > query.kappa_max:
-            raise InputError(f"arrival curvature {k:g} /mm exceeds kappa_max {query.kappa_max:g} /mm")
-    return query
-
-
-def with_overrides(query: PlanQuery, **changes) -> PlanQuery:
-    """The query with the given fields replaced (None values are ignored)."""
-    return replace(query, **{k: v for k, v in changes.items() if v is not None})

@@ -17,9 +17,12 @@ import numpy as np
 
 from planner.curvature_path import CurvaturePath, end_state_and_jacobian
 
+# End-point tolerances, for every solver of the planner: Newton iterates until TOL_*; a polished
+# optimised path is accepted within ACCEPT_* (a little looser, for its longer polynomials).
 TOL_MM = 1e-10  # position tolerance [mm]
 TOL_RAD = 1e-11  # heading tolerance [rad]
 TOL_KAPPA = 1e-13  # curvature tolerance [1/mm]
+ACCEPT_MM, ACCEPT_RAD, ACCEPT_KAPPA = 1e-9, 1e-9, 1e-12
 MAX_ITER = 60
 MAX_LENGTH_FACTOR = 20.0  # a path longer than this many chord lengths has diverged
 

@@ -9,10 +9,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from planner.fan import FEASIBLE, STATUSES  # noqa: E402
 from planner.io import atomic_write_bytes  # noqa: E402
 
-STATUS_COLOURS = {"feasible": "#2ca02c", "curvature": "#ff7f0e", "curvature_rate": "#e6c300",
-                  "collision": "#d62728", "no_convergence": "#7f7f7f"}
+STATUS_COLOURS = dict(zip(STATUSES, ["#2ca02c", "#ff7f0e", "#e6c300", "#d62728", "#7f7f7f"]))
 SELECTED_COLOUR = "#00e5ff"
 
 
@@ -55,7 +55,7 @@ def _window(result, margin=20.0):
 def draw_candidates(ax, result, bold_selected=True) -> None:
     """Every candidate coloured by status (feasible ones drawn last, on top), the selected one
     bold, start and target marked."""
-    for c in sorted(result.candidates, key=lambda c: c.status == "feasible"):
+    for c in sorted(result.candidates, key=lambda c: c.status == FEASIBLE):
         if c.path is not None:
             smp = c.path.sample(1.0)
             ax.plot(smp.x, smp.y, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.75)
@@ -154,13 +154,14 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     save_figure(fig, path)
 
 
-def montecarlo_figure(rows, per_controller, path) -> None:
-    """montecarlo.png: histograms of final error, tracking error and clearance per controller,
-    and success rates with their Wilson 95 % intervals."""
+def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
+    """montecarlo.png: histograms of final error (against the control-error budget [mm]),
+    tracking error and clearance per controller, and success rates with their Wilson 95 %
+    intervals."""
     names = list(per_controller)
     colours = dict(zip(names, ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"]))
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), layout="constrained")
-    panels = [("final_position_error_mm", "final position error [mm]", 2.0),
+    panels = [("final_position_error_mm", "final position error [mm]", budget_mm),
               ("max_tracking_error_mm", "max tracking error [mm]", None),
               ("min_clearance_mm", "minimum clearance [mm]", None)]
     for ax, (key, label, budget) in zip(axes.ravel(), panels):
@@ -170,7 +171,7 @@ def montecarlo_figure(rows, per_controller, path) -> None:
         for n, v in zip(names, values):
             ax.hist(v, bins=bins, alpha=0.55, color=colours[n], label=n)
         if budget is not None:
-            ax.axvline(budget, color="k", ls="--", lw=1, label="2 mm budget")
+            ax.axvline(budget, color="k", ls="--", lw=1, label=f"{budget:g} mm budget")
         ax.set_xlabel(label)
         ax.set_ylabel("runs")
         ax.legend(fontsize=8)
@@ -184,6 +185,6 @@ def montecarlo_figure(rows, per_controller, path) -> None:
         ax.text(i, 0.03, f"{per_controller[n]['passed']}/{per_controller[n]['runs']}", ha="center", fontsize=9)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate (Wilson 95 % interval)")
-    ax.set_title("reached within 2 mm, clearance >= probe radius, no bound violation", fontsize=9)
+    ax.set_title(f"reached within {budget_mm:g} mm, clearance >= probe radius, no bound violation", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     save_figure(fig, path)

@@ -99,19 +99,12 @@ class Task:
 
 
 @lru_cache(maxsize=4)
-def _context(scenario_path: str):
-    """Per-process cache: scenario, map, probe, clearance field and plan query."""
-    from planner.cspace import build_clearance_field
-    from planner.probe import load_probe
-    from planner.riskmap import load_riskmap
-    from planner.scenario import build_query, load_scenario
-    from planner.bundled import DEFAULT_PROBE
+def _workspace(scenario_path: str):
+    """Per-process cache: the scenario's workspace (map, probe, clearance field) and query."""
+    from planner.workspace import Workspace
 
-    scenario = load_scenario(scenario_path)
-    probe = load_probe(scenario.probe_path or DEFAULT_PROBE)
-    riskmap = load_riskmap(scenario.map_path)
-    field_ = build_clearance_field(riskmap, probe.clearance_mm)
-    return scenario, probe, riskmap, field_, build_query(scenario, probe)
+    ws = Workspace.from_scenario(scenario_path)
+    return ws, ws.query()
 
 
 def run_task(task: Task) -> dict:
@@ -123,12 +116,12 @@ def run_task(task: Task) -> dict:
 def _run_task(task: Task) -> dict:
     from controllers.reference import PathReference
     from planner.curvature_path import CurvaturePath
-    from planner.fan import plan
     from sting_sim.diagram import Disturbances
     from sting_sim.run import RunConfig, simulate
     from sting_sim.scoring import score
 
-    scenario, probe, riskmap, field_, query = _context(task.scenario_path)
+    ws, query = _workspace(task.scenario_path)
+    probe, riskmap, field_ = ws.probe, ws.riskmap, ws.field
     d, sp = task.draw, task.spreads
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
     path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
@@ -139,7 +132,7 @@ def _run_task(task: Task) -> dict:
            "noise_seed": d.noise_seed, "planned": True}
     if task.replan:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
-        chosen = plan(shifted, riskmap, field_).selected_candidate if riskmap.grid.contains(*target) else None
+        chosen = _plan_or_none(shifted, ws)
         if chosen is None:
             return {**row, "planned": False, "passed": False, "reached_target": False,
                     "end_reason": "no feasible plan to the shifted target"}
@@ -150,6 +143,17 @@ def _run_task(task: Task) -> dict:
     log = simulate(path, probe, riskmap.grid, RunConfig(controller=task.controller), dist, reference)
     metrics = score(log, reference, field_, probe, target, theta_T, probe.speed_mm_s)
     return {**row, **metrics, "wall_s": log.wall_s}
+
+
+def _plan_or_none(query, ws):
+    """The selected candidate of a plan to a shifted target, or None when there is none or the
+    target has moved off the map or into Avoid."""
+    from planner.workspace import plan
+
+    try:
+        return plan(query, ws).selected_candidate
+    except InputError:
+        return None
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:

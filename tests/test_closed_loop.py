@@ -5,11 +5,9 @@ import numpy as np
 import pytest
 
 from controllers.reference import PathReference
-from planner import build_clearance_field, load_probe, load_riskmap
-from planner.fan import plan
-from planner.scenario import build_query, load_scenario
+from planner import Workspace, load_probe, plan
 from sting_sim.diagram import Disturbances
-from planner.bundled import DATA, DEFAULT_PROBE
+from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, simulate
 from sting_sim.scoring import score
 
@@ -25,13 +23,10 @@ DISTURBED = {
 
 @pytest.fixture(scope="module", params=["default", "left"])
 def scenario(request):
-    s = load_scenario(DATA / "scenarios" / f"{request.param}.toml")
-    riskmap = load_riskmap(s.map_path)
-    query = build_query(s, PROBE)
-    field_ = build_clearance_field(riskmap, PROBE.clearance_mm)
-    result = plan(query, riskmap, field_)
-    chosen = result.selected_candidate
-    return chosen.path, riskmap, field_, query, chosen.theta_T
+    ws = Workspace.from_scenario(request.param)
+    query = ws.query()
+    chosen = plan(query, ws).selected_candidate
+    return chosen.path, ws.riskmap, ws.field, query, chosen.theta_T
 
 
 def run(scenario, controller, dist):

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from planner.costs import PenetrationCost, gaussian_window, inverse_distance_cost, window_cost
+from planner import InputError, ProbeModel, Workspace, plan
 from planner.cspace import build_clearance_field
-from planner.fan import PlanQuery, evaluate, plan, select
+from planner.fan import evaluate, select
 from planner.riskmap import AVOID, RiskMap
 from tests.test_spiral import integrate_dop853
 
@@ -18,19 +19,23 @@ LEVELS = np.zeros((120, 120), np.uint8)
 LEVELS[(rows >= 20) & (rows < 50)] = 51  # y in (70, 100] is Common: a risk term to trade
 LEVELS[(cols + 0.5 - 60) ** 2 + (120 - rows - 0.5 - 60) ** 2 <= 64] = AVOID
 DISK_MAP = RiskMap(levels=LEVELS)
-FIELD = build_clearance_field(DISK_MAP, 4.0)
-QUERY = PlanQuery(start=(15.0, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0),
-                  thetas=tuple(np.linspace(-0.6, 0.6, 25)), kappa_max=0.03, dkappa_max=0.003,
-                  clearance_mm=4.0, method="sting", max_order=6)
+# a probe that bends three times harder than STING: D_c = 2 + 2 = 4 mm
+PROBE = ProbeModel(name="test", outer_diameter_mm=4.0, control_error_mm=2.0, kappa_max_per_mm=0.03,
+                   dkappa_max_per_mm2=0.003, k_offset_per_mm2=0.003, offset_max_mm=10.0,
+                   offset_rate_max_mm_s=2.0, speed_mm_s=1.0, gain_uncertainty=0.2)
+WS = Workspace(DISK_MAP, PROBE)
+FIELD = WS.field
+QUERY = WS.query(start=(15.0, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0),
+                 thetas=tuple(np.linspace(-0.6, 0.6, 25)), method="sting", max_order=6)
 
 
 @pytest.fixture(scope="module")
 def sting_plan():
-    return plan(QUERY, DISK_MAP, FIELD)
+    return plan(QUERY, WS)
 
 
 def test_every_cubic_collides_with_the_disk_but_the_obstacle_cost_finds_feasible_paths(sting_plan):
-    cubic = plan(dataclasses.replace(QUERY, method="cubic"), DISK_MAP, FIELD)
+    cubic = plan(dataclasses.replace(QUERY, method="cubic"), WS)
     assert all("collision" in c.violations for c in cubic.candidates)
     rescued = [c for c in sting_plan.candidates if c.status == "feasible"]
     assert len(rescued) >= 5 and all(c.stage == "penetration" and c.order >= 4 for c in rescued)
@@ -73,7 +78,7 @@ def test_eq10_extreme_weights_pick_shortest_clearest_and_least_risky(sting_plan,
 
 def test_no_feasible_candidate_gives_no_selection_and_a_reason():
     tight = dataclasses.replace(QUERY, kappa_max=0.004, method="cubic")
-    result = plan(tight, DISK_MAP, FIELD)
+    result = plan(tight, WS)
     assert result.selected is None
     assert "collision" in result.failure_summary() and "of 25" in result.failure_summary()
 
@@ -131,7 +136,7 @@ def test_path_cost_gradient_matches_central_differences(which):
 
 def test_arrival_curvatures_multiply_the_fan_and_each_candidate_arrives_with_its_own():
     query = dataclasses.replace(QUERY, thetas=tuple(np.linspace(-0.3, 0.3, 7)), arrival_kappas=(0.0, 0.004))
-    result = plan(query, DISK_MAP, FIELD)
+    result = plan(query, WS)
     assert len(result.candidates) == 14
     assert sorted({c.kappa_T for c in result.candidates}) == [0.0, 0.004]
     for c in result.candidates:
@@ -139,3 +144,41 @@ def test_arrival_curvatures_multiply_the_fan_and_each_candidate_arrives_with_its
             end = integrate_dop853(c.path.start, c.path.coeffs, c.path.length)
             assert abs(end[3] - c.kappa_T) <= 1e-12 and abs(end[2] - c.theta_T) <= 1e-9
     assert any(c.status == "feasible" and c.kappa_T == 0.004 for c in result.candidates)
+
+
+def test_the_front_door_plans_a_bundled_scenario_by_name():
+    ws = Workspace.from_scenario("default")
+    result = plan(ws.query(thetas=tuple(np.linspace(-1.75, -1.70, 3))), ws)
+    assert ws.field.clearance_mm == ws.probe.clearance_mm == 4.0
+    assert len(result.candidates) == 3 and result.query.clearance_mm == 4.0
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(method="magic"), "unknown method"),
+    (dict(thetas=()), "heading range is empty"),
+    (dict(thetas=(0.2, 0.1)), "reversed"),
+    (dict(weights=(1, 1, 1)), "sum to 1"),
+    (dict(weights=(0.5, 0.5)), "needs 3 numbers"),
+    (dict(start=(15.0, 58.0, 0.0)), "needs 4 numbers"),
+    (dict(start=(15.0, float("nan"), 0.0, 0.0)), "NaN"),
+    (dict(target=("a", 62.0, 0.0)), "must hold numbers"),
+    (dict(kappa_max=0.05), "exceeds the probe's limit 0.03"),
+    (dict(dkappa_max=1.0), "exceeds the probe's limit 0.003"),
+    (dict(max_order=12), "max_order"),
+    (dict(thetas=tuple(np.linspace(-1, 1, 20_001))), "the limit is 10000"),
+    (dict(target=(60.0, 60.0, 0.0)), "inside an obstacle"),
+    (dict(start=(500.0, 58.0, 0.0, 0.0)), "outside the map"),
+])
+def test_plan_refuses_a_bad_query_with_input_error(change, words):
+    with pytest.raises(InputError, match=words):
+        plan(dataclasses.replace(QUERY, **change), WS)
+
+
+def test_a_query_whose_clearance_differs_from_the_field_is_refused():
+    wider = Workspace(DISK_MAP, dataclasses.replace(PROBE, control_error_mm=6.0))  # D_c = 8 mm
+    with pytest.raises(InputError, match="differs from the workspace"):
+        plan(QUERY, wider)
+    with pytest.raises(InputError, match="clearance is the workspace's"):
+        WS.query(clearance_mm=8.0)
+    with pytest.raises(InputError, match="needs a Workspace"):
+        plan(QUERY, (DISK_MAP, FIELD))

@@ -6,7 +6,9 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
+from planner.fan import METHODS
 from sting_sim.cli.args import parse_floats
 
 
@@ -112,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--theta-range", metavar="A:B:N", help="N absolute arrival headings from A to B [rad]")
     p.add_argument("--weights", metavar="ALPHA,BETA,GAMMA", help="eq. 10 weights: length, clearance, risk (sum 1)")
     p.add_argument("--kappa-max", metavar="K", help="curvature bound [1/mm], overriding the probe's")
-    p.add_argument("--method", choices=["sting", "paper", "thompson", "cubic"],
+    p.add_argument("--method", choices=METHODS,
                    help="obstacle method (default: the scenario's, else sting)")
     p.add_argument("--weights-figure", action="store_true", help="also write plan_weights.png (paper Fig. 6)")
     p.set_defaults(func=_cmd_plan)
@@ -122,8 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "sim.json, tracking.png and recording.html. Exit 0 if the run passed, "
                                    "4 if it did not, 2 on bad input.")
     p.add_argument("--plan", required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
-    p.add_argument("--controller", choices=["feedforward", "pi", "chained"], default="chained",
-                   help="tracking law (default: chained)")
+    p.add_argument("--controller", choices=list(LAWS), default=DEFAULT_LAW,
+                   help=f"tracking law (default: {DEFAULT_LAW})")
     p.add_argument("--omega", type=float, metavar="W", help="feedback bandwidth [rad/mm] (default 0.05)")
     p.add_argument("--speed", type=float, metavar="V", help="insertion speed [mm/s] (default: the probe's)")
     p.add_argument("--probe", metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
@@ -147,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, required=True, metavar="N", help="runs per controller")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
     p.add_argument("--controller", action="append", metavar="NAME",
-                   help="feedforward, pi or chained; repeat to compare (default: chained)")
+                   help=f"{', '.join(LAWS)}; repeat to compare (default: {DEFAULT_LAW})")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")

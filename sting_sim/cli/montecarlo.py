@@ -11,16 +11,11 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from controllers.laws import LAWS
-from planner.cspace import build_clearance_field
+from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
-from planner.fan import plan
 from planner.io import atomic_write_bytes, atomic_write_json
-from planner.probe import load_probe
-from planner.riskmap import load_riskmap
-from planner.scenario import build_query, load_scenario, validate_query
+from planner.workspace import Workspace, plan
 from sting_sim import montecarlo as mc
-from planner.bundled import DEFAULT_PROBE
 
 INTERRUPTED_EXIT = 130
 
@@ -32,7 +27,7 @@ def _check_args(args) -> list[str]:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
-    controllers = args.controller or ["chained"]
+    controllers = args.controller or [DEFAULT_LAW]
     for c in controllers:
         if c not in LAWS:
             raise InputError(f"unknown controller {c!r}; choose from {', '.join(LAWS)}")
@@ -40,20 +35,17 @@ def _check_args(args) -> list[str]:
 
 
 def prepare(args):
-    """(scenario, spreads, selected candidate, controllers) from the command line."""
+    """(workspace, spreads, selected candidate, controllers) from the command line."""
     controllers = _check_args(args)
-    scenario = load_scenario(args.scenario)
+    ws = Workspace.from_scenario(args.scenario)
+    scenario = ws.scenario
     overrides = {name: getattr(args, name, None) for name in mc.SPREAD_NAMES}
     spreads = mc.spreads_from(scenario.montecarlo, overrides, str(args.scenario))
-    probe = load_probe(scenario.probe_path or DEFAULT_PROBE)
-    riskmap = load_riskmap(scenario.map_path)
-    field_ = build_clearance_field(riskmap, probe.clearance_mm)
-    query = validate_query(build_query(scenario, probe), riskmap, field_)
     with threadpool_limits(limits=1):  # as in the workers: see sting_sim.montecarlo
-        chosen = plan(query, riskmap, field_).selected_candidate
+        chosen = plan(ws.query(), ws).selected_candidate
     if chosen is None:
         raise InputError(f"{args.scenario}: no feasible path to follow")
-    return scenario, spreads, chosen, controllers
+    return ws, spreads, chosen, controllers
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -83,10 +75,11 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args) -> int:
-    scenario, spreads, chosen, controllers = prepare(args)
+    ws, spreads, chosen, controllers = prepare(args)
+    budget_mm = ws.probe.control_error_mm
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
-    tasks = mc.make_tasks(scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
+    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
     with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
         rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update)
     if interrupted:
@@ -100,7 +93,7 @@ def run(args) -> int:
         write_csv(out / "runs.csv", rows)
         from sting_sim import figures
 
-        figures.montecarlo_figure(rows, summary["per_controller"], out / "montecarlo.png")
+        figures.montecarlo_figure(rows, summary["per_controller"], out / "montecarlo.png", budget_mm)
     atomic_write_json(out / "summary.json", summary)
     print_summary(summary["per_controller"])
     for name in (("runs.csv", "montecarlo.png") if rows else ()) + ("summary.json",):

@@ -1,25 +1,19 @@
 """`sting-sim plan`: plan a scenario (or a map/start/target), print the candidates, write
 plan.json and plan.png. Exit 0 with a selected path, 3 when no candidate is feasible."""
 
-import math
 import sys
 from dataclasses import replace
 from pathlib import Path
 
-from planner.cspace import build_clearance_field
 from planner.errors import InputError
-from planner.fan import PlanResult, plan
+from planner.fan import FEASIBLE, PlanQuery, PlanResult
 from planner.io import atomic_write_json
 from planner.planfile import plan_record
-from planner.probe import load_probe
-from planner.riskmap import load_riskmap
-from planner.scenario import (Scenario, build_query, linspace_thetas, load_scenario,
-                              validate_query, with_overrides)
+from planner.scenario import linspace_thetas
+from planner.workspace import Workspace, plan
 from sting_sim.cli.args import parse_floats
-from planner.bundled import DEFAULT_PROBE
 
 NO_FEASIBLE_EXIT = 3
-DEFAULT_FAN_HALF_WIDTH = 0.6  # rad either side of the chord direction, without a scenario
 
 
 def parse_theta_range(text: str) -> tuple[float, ...]:
@@ -35,38 +29,23 @@ def parse_theta_range(text: str) -> tuple[float, ...]:
     return linspace_thetas(a, b, n)
 
 
-def _scenario_from_args(args) -> Scenario:
+def prepare(args) -> tuple[Workspace, PlanQuery]:
+    """The workspace and the validated query of the command line: a scenario (a file or a
+    bundled name) with overrides, or --map, --start and --target."""
     if args.scenario:
-        return load_scenario(args.scenario)
-    if not (args.map and args.start and args.target):
+        ws = Workspace.from_scenario(args.scenario, map_path=args.map, probe_path=args.probe)
+    elif args.map and args.start and args.target:
+        ws = Workspace.from_files(args.map, args.probe)
+    else:
         raise InputError("plan needs --scenario FILE, or --map, --start and --target")
-    start = parse_floats(args.start, 4, "--start")
-    target = parse_floats(args.target, 3, "--target")
-    chord = math.atan2(target[1] - start[1], target[0] - start[0])
-    thetas = linspace_thetas(chord - DEFAULT_FAN_HALF_WIDTH, chord + DEFAULT_FAN_HALF_WIDTH, 61)
-    return Scenario(name=Path(args.map).stem, path=None, map_path=Path(args.map), probe_path=None,
-                    start=start, target=target, thetas=thetas, weights=(1 / 3, 1 / 3, 1 / 3),
-                    arrival_kappas=None, method="sting", max_order=7, kappa_max=None, dkappa_max=None)
-
-
-def prepare(args):
-    """(scenario, riskmap, probe, field, validated query) from the command line."""
-    scenario = _scenario_from_args(args)
-    if args.map:
-        scenario = replace(scenario, map_path=Path(args.map))
-    riskmap = load_riskmap(scenario.map_path)
-    probe = load_probe(args.probe or scenario.probe_path or DEFAULT_PROBE)
-    query = build_query(scenario, probe)
-    query = with_overrides(
-        query,
+    query = ws.query(
         start=parse_floats(args.start, 4, "--start") if args.start else None,
         target=parse_floats(args.target, 3, "--target") if args.target else None,
         thetas=parse_theta_range(args.theta_range) if args.theta_range else None,
         weights=parse_floats(args.weights, 3, "--weights") if args.weights else None,
         kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max else None,
         method=args.method)
-    field_ = build_clearance_field(riskmap, query.clearance_mm)
-    return scenario, riskmap, probe, field_, validate_query(query, riskmap, field_)
+    return ws, query
 
 
 def format_table(result: PlanResult) -> str:
@@ -90,7 +69,7 @@ def summary(result: PlanResult) -> str:
     counts = {}
     for c in result.candidates:
         counts[c.status] = counts.get(c.status, 0) + 1
-    by_stage = sum(c.status == "feasible" and c.stage != "cubic" for c in result.candidates)
+    by_stage = sum(c.status == FEASIBLE and c.stage != "cubic" for c in result.candidates)
     text = ", ".join(f"{n} {s}" for s, n in counts.items())
     chosen = result.selected_candidate
     if chosen is None:
@@ -102,6 +81,7 @@ def summary(result: PlanResult) -> str:
 
 
 def write_outputs(result, riskmap, field_, probe, scenario, out: Path, weights_figure: bool) -> list[Path]:
+    """plan.json, plan.png (and plan_weights.png); `scenario` is anything with a .name (a Workspace)."""
     from sting_sim import figures
 
     out.mkdir(parents=True, exist_ok=True)
@@ -132,12 +112,12 @@ def _weight_variants(result, riskmap, field_):
 
 def plan_and_write(args, table: bool = True) -> PlanResult:
     """Plan from the command line, print the table (or just the summary) and write the outputs."""
-    scenario, riskmap, probe, field_, query = prepare(args)
-    result = plan(query, riskmap, field_)
+    ws, query = prepare(args)
+    result = plan(query, ws)
     if table:
         print(format_table(result))
     print(summary(result))
-    for path in write_outputs(result, riskmap, field_, probe, scenario, Path(args.out), args.weights_figure):
+    for path in write_outputs(result, ws.riskmap, ws.field, ws.probe, ws, Path(args.out), args.weights_figure):
         print(f"wrote {path}")
     return result
 

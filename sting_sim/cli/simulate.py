@@ -130,11 +130,11 @@ def run_and_write(plan_path, out: Path, probe: ProbeModel, config: RunConfig, di
     return metrics
 
 
-def print_metrics(metrics: dict, out: Path) -> None:
+def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
     m = metrics
     verdict = "PASSED" if m["passed"] else "NOT PASSED"
     print(f"{verdict}: {m['end_reason']}; final position error {m['final_position_error_mm']:.3f} mm "
-          f"(budget 2 mm), heading error {m['final_heading_error_rad']:.4f} rad")
+          f"(budget {probe.control_error_mm:g} mm), heading error {m['final_heading_error_rad']:.4f} rad")
     print(f"  tracking error max {m['max_tracking_error_mm']:.4f} mm, rms {m['rms_tracking_error_mm']:.4f} mm; "
           f"min clearance {m['min_clearance_mm']:.2f} mm")
     print(f"  max |kappa| {m['max_abs_kappa']:.5f} /mm, max |dkappa/ds| {m['max_abs_dkappa_ds']:.5f} /mm^2, "
@@ -164,7 +164,7 @@ def run_simulate(args) -> int:
     dist = disturbances_from_args(args)
     out = Path(args.out)
     metrics = run_and_write(Path(args.plan), out, probe, config, dist)
-    print_metrics(metrics, out)
+    print_metrics(metrics, out, probe)
     return 0 if metrics["passed"] else NOT_PASSED_EXIT
 
 
@@ -185,6 +185,6 @@ def run_demo(args) -> int:
     probe = load_probe(DEFAULT_PROBE)
     config = RunConfig(controller=DEFAULT_LAW, speed=probe.speed_mm_s)
     metrics = run_and_write(out / "plan.json", out, probe, config, Disturbances())
-    print_metrics(metrics, out)
+    print_metrics(metrics, out, probe)
     return 0 if metrics["passed"] else NOT_PASSED_EXIT
 

@@ -129,6 +129,15 @@ def plan(query: PlanQuery, workspace: Workspace, cost=None) -> PlanResult:
     return plan_fan(query, workspace.riskmap, workspace.field, cost)
 
 
+def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
+    """Plan several queries in one workspace (e.g. one per entry point), after validating each;
+    results in the order of `queries`."""
+    if not isinstance(workspace, Workspace):
+        raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
+    checked = [workspace.validate(q) for q in queries]
+    return [plan_fan(q, workspace.riskmap, workspace.field) for q in checked]
+
+
 def _chord_fan(start, target) -> tuple[float, ...]:
     chord = math.atan2(float(target[1]) - float(start[1]), float(target[0]) - float(start[0]))
     return linspace_thetas(chord - DEFAULT_FAN_HALF_WIDTH, chord + DEFAULT_FAN_HALF_WIDTH, DEFAULT_FAN_COUNT)

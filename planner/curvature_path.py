@@ -92,6 +92,41 @@ def end_state_and_jacobian(start, coeffs, length):
     return end, J
 
 
+_GL8_T, _GL8_W = np.polynomial.legendre.leggauss(8)
+
+
+def polyval_rows(coeffs, s):
+    """Row-wise Horner: sum_i coeffs[b, i] s[b, ...]^i for coeffs (B, m) and s (B, ...)."""
+    coeffs = np.asarray(coeffs, float)
+    expand = (slice(None),) + (None,) * (np.ndim(s) - 1)
+    out = np.broadcast_to(coeffs[:, -1][expand], np.shape(s)).copy()
+    for i in range(coeffs.shape[1] - 2, -1, -1):
+        out = out * s + coeffs[:, i][expand]
+    return out
+
+
+def sample_batch(start, coeffs, length, ds: float):
+    """Samples of B paths at spacing at most `ds` [mm] each: path b has n_b = ceil(S_b / ds)
+    equal intervals; rows are padded to the longest by repeating the end point (zero-length
+    intervals), so a row's values do not depend on the rest of the batch.
+
+    start (B, 3) poses, coeffs (B, n+1), length (B,). Returns s, x, y, theta, each (B, N+1),
+    with x, y integrated per interval by 8-point Gauss-Legendre (as exact as the end state)."""
+    n = np.maximum(1, np.ceil(length / ds)).astype(int)
+    j = np.arange(n.max() + 1)
+    s = length[:, None] * np.minimum(j[None, :] / n[:, None], 1.0)
+    h = np.diff(s, axis=1)
+    nodes = s[:, :-1, None] + h[..., None] * (_GL8_T + 1) / 2
+    th_poly = theta_coeffs(start[:, 2], coeffs)
+    th = polyval_rows(th_poly, nodes)
+    dx = (np.cos(th) @ _GL8_W) * h / 2
+    dy = (np.sin(th) @ _GL8_W) * h / 2
+    zero = np.zeros((len(length), 1))
+    x = start[:, :1] + np.concatenate([zero, np.cumsum(dx, axis=1)], axis=1)
+    y = start[:, 1:2] + np.concatenate([zero, np.cumsum(dy, axis=1)], axis=1)
+    return s, x, y, polyval_rows(th_poly, s)
+
+
 @dataclass(frozen=True)
 class PathSamples:
     """Samples along a path: s [mm], x, y [mm, world], theta [rad], kappa [1/mm], dkappa_ds [1/mm²]."""
@@ -131,17 +166,10 @@ class CurvaturePath:
     def sample(self, ds: float) -> PathSamples:
         """Samples at spacing at most `ds` [mm], both ends included; x, y integrated per interval
         by 8-point Gauss-Legendre, so they are as exact as the end state."""
-        n = max(1, int(np.ceil(self.length / ds)))
-        s = np.linspace(0.0, self.length, n + 1)
-        t, w = np.polynomial.legendre.leggauss(8)
-        h = np.diff(s)
-        nodes = s[:-1, None] + h[:, None] * (t + 1) / 2
-        th = self.theta(nodes)
-        dx = (np.cos(th) @ w) * h / 2
-        dy = (np.sin(th) @ w) * h / 2
-        x = self.start[0] + np.concatenate([[0.0], np.cumsum(dx)])
-        y = self.start[1] + np.concatenate([[0.0], np.cumsum(dy)])
-        return PathSamples(s, x, y, self.theta(s), self.kappa(s), polyval(polyder(self.coeffs), s))
+        s, x, y, theta = sample_batch(np.array([self.start], float), np.asarray(self.coeffs, float)[None],
+                                      np.array([self.length], float), ds)
+        s, x, y, theta = s[0], x[0], y[0], theta[0]
+        return PathSamples(s, x, y, theta, self.kappa(s), polyval(polyder(self.coeffs), s))
 
     def curvature_bounds(self) -> tuple[float, float]:
         """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""

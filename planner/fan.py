@@ -15,14 +15,20 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from planner.batch_optimize import BatchProblem, optimize_batch, polish_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
-from planner.curvature_path import CurvaturePath
+from planner.curvature_path import CurvaturePath, sample_batch
 from planner.optimize import Goal, optimize_path, retarget
 from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
 
 METHODS = ("sting", "paper", "thompson", "cubic")
+# How the sting method's candidates are deformed: all at once by Gauss-Newton (planner.batch_optimize),
+# or one SLSQP run each (planner.optimize), the reference. paper and thompson always use SLSQP:
+# their costs are not sums of squares.
+OPTIMIZERS = ("batched", "slsqp")
+NEIGHBOUR_SWEEPS = 3  # rounds of re-aiming rescued neighbours at the candidates still infeasible
 FEASIBLE, NO_CONVERGENCE = "feasible", "no_convergence"
 CURVATURE, CURVATURE_RATE, COLLISION = VIOLATIONS = ("curvature", "curvature_rate", "collision")  # precedence
 STATUSES = (FEASIBLE, *VIOLATIONS, NO_CONVERGENCE)  # a candidate's status is one of these
@@ -48,6 +54,7 @@ class PlanQuery:
     arrival_kappas: tuple[float, ...] | None = None  # default: (target kappa,)
     method: str = "sting"
     max_order: int = 7
+    optimizer: str = "batched"
 
 
 @dataclass(frozen=True)
@@ -93,31 +100,54 @@ class PlanResult:
 
 
 def evaluate(path: CurvaturePath, riskmap: RiskMap, field_: ClearanceField, query: PlanQuery):
-    """(violations, metrics) of a path: exact curvature bounds; clearance and accumulated risk
-    eta = int r ds (r = level / 255 of the pixel under the path) sampled every 0.25 mm or less.
-    Samples off the map count as clearance 0 and risk 1."""
+    """(violations, metrics) of one path: see evaluate_batch."""
+    return evaluate_batch([path], riskmap, field_, query)[0]
+
+
+def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: ClearanceField, query: PlanQuery):
+    """(violations, metrics) of each path: exact curvature bounds; clearance and accumulated
+    risk eta = int r ds (r = level / 255 of the pixel under the path) sampled every 0.25 mm or
+    less. Samples off the map count as clearance 0 and risk 1. Paths of one order are evaluated
+    together; a path's figures do not depend on the others."""
+    out = [None] * len(paths)
+    by_order = {}
+    for i, p in enumerate(paths):
+        by_order.setdefault(len(p.coeffs), []).append(i)
+    for rows in by_order.values():
+        group = [paths[i] for i in rows]
+        start = np.array([p.start for p in group], float)
+        coeffs = np.array([p.coeffs for p in group], float)
+        length = np.array([p.length for p in group], float)
+        s, x, y, _ = sample_batch(start, coeffs, length, CLEARANCE_SPACING_MM)
+        on_map = riskmap.grid.contains(x, y)
+        clearance = np.where(on_map, field_.distance_at(x, y), 0.0).min(axis=1)
+        r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
+        r = np.where(on_map, riskmap.risk[r_idx, c_idx], 1.0)
+        risk = np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
+        for i, p, clear, eta in zip(rows, group, clearance.tolist(), risk.tolist()):
+            out[i] = _verdict(p, clear, eta, query)
+    return out
+
+
+def _verdict(path: CurvaturePath, clearance: float, risk: float, query: PlanQuery):
     max_k, max_dk = path.curvature_bounds()
-    samples = path.sample(CLEARANCE_SPACING_MM)
-    on_map = riskmap.grid.contains(samples.x, samples.y)
-    clearance = np.where(on_map, field_.distance_at(samples.x, samples.y), 0.0)
-    rows, cols = riskmap.grid.pixel_index(samples.x, samples.y)
-    r = np.ones_like(samples.s)
-    r[on_map] = riskmap.risk[rows[on_map], cols[on_map]]
-    risk = float(np.sum((r[1:] + r[:-1]) / 2 * np.diff(samples.s)))
     violations = []
     if max_k > query.kappa_max:
         violations.append(CURVATURE)
     if max_dk > query.dkappa_max:
         violations.append(CURVATURE_RATE)
-    if clearance.min() < query.clearance_mm:
+    if clearance < query.clearance_mm:
         violations.append(COLLISION)
-    metrics = dict(length=path.length, min_clearance_mm=float(clearance.min()), risk=risk,
-                   max_abs_kappa=max_k, max_abs_dkappa=max_dk)
+    metrics = dict(length=path.length, min_clearance_mm=clearance, risk=risk, max_abs_kappa=max_k,
+                   max_abs_dkappa=max_dk)
     return tuple(violations), metrics
 
 
 def _candidate(theta_T, kappa_T, path, stage, riskmap, field_, query):
-    violations, metrics = evaluate(path, riskmap, field_, query)
+    return _make_candidate(theta_T, kappa_T, path, stage, *evaluate(path, riskmap, field_, query))
+
+
+def _make_candidate(theta_T, kappa_T, path, stage, violations, metrics):
     status = violations[0] if violations else FEASIBLE
     return Candidate(theta_T, kappa_T, status, violations, path, stage, **metrics)
 
@@ -164,6 +194,77 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
     return best
 
 
+def _deform_batched(candidates: list[Candidate], query: PlanQuery, riskmap, field_) -> list[Candidate]:
+    """The sting method's deformation of every candidate worth it, all at once: order 4, then
+    max_order from the order-4 result, as _deform does one by one; then rounds in which a
+    rescued neighbour in the fan is re-aimed at a candidate still infeasible (and deformed from
+    there when re-aiming alone does not make it feasible)."""
+    out = list(candidates)
+    todo = [i for i, c in enumerate(out) if _worth_deforming(c, query)]
+    init = {i: out[i].path for i in todo}
+    for order in sorted({4, query.max_order}):
+        todo = [i for i in todo if out[i].status != FEASIBLE]
+        _deform_rows(out, todo, init, order, query, riskmap, field_)
+    rescued = lambda i: 0 <= i < len(out) and out[i].status == FEASIBLE and out[i].stage != "cubic"  # noqa: E731
+    tried = set()
+    for _ in range(NEIGHBOUR_SWEEPS):
+        pairs = [(i, j) for i in todo if out[i].status != FEASIBLE for j in (i - 1, i + 1)
+                 if rescued(j) and (i, j) not in tried]
+        pairs = list({i: j for i, j in pairs}.items())  # one neighbour per candidate
+        if not pairs:
+            break
+        tried.update(pairs)
+        warm = _retarget_rows(out, pairs, query)
+        verdicts = evaluate_batch([warm[i] for i, _ in pairs], riskmap, field_, query)
+        for (i, _), (violations, metrics) in zip(pairs, verdicts):
+            if not violations:
+                out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, warm[i], PenetrationCost.name,
+                                         violations, metrics)
+        still = [i for i, _ in pairs if out[i].status != FEASIBLE]
+        for order in sorted({len(warm[i].coeffs) - 1 for i in still}):
+            _deform_rows(out, [i for i in still if warm[i].order == order], warm, order, query, riskmap, field_)
+        todo = [i for i in todo if out[i].status != FEASIBLE]
+    return out
+
+
+def _goals(out, rows, query):
+    return np.array([[query.target[0], query.target[1], out[i].theta_T, out[i].kappa_T] for i in rows], float)
+
+
+def _deform_rows(out, rows, init, order, query, riskmap, field_) -> None:
+    """Deform candidates `rows` at `order` from init[i]; keep a result that is feasible or fails
+    no more constraints than the candidate did, and make it the next init."""
+    if not rows:
+        return
+    starts = np.tile(query.start, (len(rows), 1))
+    problem = BatchProblem(starts, _goals(out, rows, query), query.kappa_max, query.dkappa_max, field_)
+    width = max(len(init[i].coeffs) for i in rows)
+    coeffs = np.array([np.pad(init[i].coeffs, (0, width - len(init[i].coeffs))) for i in rows])
+    outcome = optimize_batch(problem, coeffs, np.array([init[i].length for i in rows]), order)
+    kept = [k for k, ok in enumerate(outcome.success) if ok]
+    paths = [CurvaturePath(tuple(query.start[:3]), outcome.coeffs[k], float(outcome.length[k])) for k in kept]
+    for k, path, (violations, metrics) in zip(kept, paths, evaluate_batch(paths, riskmap, field_, query)):
+        i = rows[k]
+        if not violations or len(violations) <= len(out[i].violations):
+            out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, path, PenetrationCost.name, violations, metrics)
+            init[i] = path
+
+
+def _retarget_rows(out, pairs, query) -> dict:
+    """Candidate i's goal reached from neighbour j's path by minimum-norm Newton steps (batched
+    planner.optimize.retarget); the neighbour's path itself where that fails."""
+    warm = {}
+    for order in sorted({out[j].path.order for _, j in pairs}):
+        group = [(i, j) for i, j in pairs if out[j].path.order == order]
+        coeffs = np.array([out[j].path.coeffs for _, j in group])
+        lengths = np.array([out[j].path.length for _, j in group])
+        starts = np.tile(query.start, (len(group), 1))
+        coeffs, lengths, ok = polish_batch(starts, _goals(out, [i for i, _ in group], query), coeffs, lengths)
+        for k, (i, j) in enumerate(group):
+            warm[i] = CurvaturePath(tuple(query.start[:3]), coeffs[k], float(lengths[k])) if ok[k] else out[j].path
+    return warm
+
+
 def _worth_deforming(c: Candidate, query: PlanQuery) -> bool:
     if c.path is None or c.status == FEASIBLE:
         return False
@@ -207,16 +308,21 @@ def plan_fan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=No
     timings["cubic_fan"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    solved = [res.path for res in cubics if res.success]
+    verdicts = iter(evaluate_batch(solved, riskmap, field_, query))
     candidates = []
     for (th, k), res in zip(pairs, cubics):
         if res.success:
-            candidates.append(_candidate(th, k, res.path, "cubic", riskmap, field_, query))
+            violations, metrics = next(verdicts)
+            candidates.append(_make_candidate(th, k, res.path, "cubic", violations, metrics))
         else:
             candidates.append(Candidate(th, k, NO_CONVERGENCE, (), None, "cubic"))
     timings["evaluate_cubics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    if query.method != "cubic":
+    if query.method == "sting" and query.optimizer == "batched":
+        candidates = _deform_batched(candidates, query, riskmap, field_)
+    elif query.method != "cubic":
         cost = cost or obstacle_costs(riskmap, field_, query.method)
         previous = None
         for i, c in enumerate(candidates):

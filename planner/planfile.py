@@ -64,6 +64,7 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
         "target": dict(zip(("x", "y", "kappa"), q.target)),
         "weights": dict(zip(("alpha", "beta", "gamma"), q.weights)),
         "method": q.method,
+        "optimizer": q.optimizer,
         "candidates": candidates,
         "selected": result.selected,
         "path": path,

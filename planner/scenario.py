@@ -10,7 +10,7 @@ by planner.workspace. Paths inside a scenario are relative to the scenario file.
     target = { x = 110.0, y = 100.0, kappa = 0.0 }
     [fan]        theta_min, theta_max [rad], count, optional arrival_kappas [1/mm]
     [weights]    alpha, beta, gamma (>= 0, sum 1)
-    [solver]     method ("sting", "paper", "thompson", "cubic"), max_order (4..9),
+    [solver]     method ("sting", "paper", "thompson", "cubic"), optimizer ("batched", "slsqp"), max_order (4..9),
                  optional kappa_max and dkappa_max overriding the probe's
     [montecarlo] spreads for `sting-sim montecarlo`, passed through unread (sting_sim checks them)
 """
@@ -32,9 +32,9 @@ _SECTIONS = {
     "target": {"x": float, "y": float, "kappa": float},
     "fan": {"theta_min": float, "theta_max": float, "count": int, "arrival_kappas": list},
     "weights": {"alpha": float, "beta": float, "gamma": float},
-    "solver": {"method": str, "max_order": int, "kappa_max": float, "dkappa_max": float},
+    "solver": {"method": str, "optimizer": str, "max_order": int, "kappa_max": float, "dkappa_max": float},
 }
-_OPTIONAL = {("fan", "arrival_kappas"), ("solver", "method"), ("solver", "max_order"),
+_OPTIONAL = {("fan", "arrival_kappas"), ("solver", "method"), ("solver", "optimizer"), ("solver", "max_order"),
              ("solver", "kappa_max"), ("solver", "dkappa_max")}
 SCHEMA = "sting-scenario/1"
 
@@ -53,6 +53,7 @@ class Scenario:
     weights: tuple[float, float, float]
     arrival_kappas: tuple[float, ...] | None
     method: str
+    optimizer: str
     max_order: int
     kappa_max: float | None
     dkappa_max: float | None
@@ -132,6 +133,7 @@ def load_scenario(path) -> Scenario:
         target=(target["x"], target["y"], target["kappa"]),
         thetas=linspace_thetas(fan["theta_min"], fan["theta_max"], fan["count"]),
         weights=w, arrival_kappas=kappas, method=solver.get("method", "sting"),
+        optimizer=solver.get("optimizer", "batched"),
         max_order=solver.get("max_order", 7), kappa_max=solver.get("kappa_max"),
         dkappa_max=solver.get("dkappa_max"), montecarlo=dict(data.get("montecarlo", {})))
 
@@ -143,4 +145,5 @@ def build_query(scenario: Scenario, probe: ProbeModel) -> PlanQuery:
         kappa_max=scenario.kappa_max if scenario.kappa_max is not None else probe.kappa_max_per_mm,
         dkappa_max=scenario.dkappa_max if scenario.dkappa_max is not None else probe.dkappa_max_per_mm2,
         clearance_mm=probe.clearance_mm, weights=scenario.weights,
-        arrival_kappas=scenario.arrival_kappas, method=scenario.method, max_order=scenario.max_order)
+        arrival_kappas=scenario.arrival_kappas, method=scenario.method, optimizer=scenario.optimizer,
+        max_order=scenario.max_order)

@@ -15,7 +15,7 @@ from pathlib import Path
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
-from planner.fan import METHODS, PlanQuery, PlanResult, plan_fan
+from planner.fan import METHODS, OPTIMIZERS, PlanQuery, PlanResult, plan_fan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
 from planner.scenario import Scenario, build_query, linspace_thetas, load_scenario
@@ -180,6 +180,8 @@ def _normalised(q: PlanQuery) -> PlanQuery:
 def _check_settings(q: PlanQuery) -> None:
     if q.method not in METHODS:
         raise InputError(f"unknown method {q.method!r}; choose from {', '.join(METHODS)}")
+    if q.optimizer not in OPTIMIZERS:
+        raise InputError(f"unknown optimizer {q.optimizer!r}; choose from {', '.join(OPTIMIZERS)}")
     if not MAX_ORDERS[0] <= q.max_order <= MAX_ORDERS[1]:
         raise InputError(f"max_order must be between {MAX_ORDERS[0]} and {MAX_ORDERS[1]}, got {q.max_order}")
     if not q.thetas:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
-from planner.fan import METHODS
+from planner.fan import METHODS, OPTIMIZERS
 from sting_sim.cli.args import parse_floats
 
 
@@ -116,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kappa-max", metavar="K", help="curvature bound [1/mm], overriding the probe's")
     p.add_argument("--method", choices=METHODS,
                    help="obstacle method (default: the scenario's, else sting)")
+    p.add_argument("--optimizer", choices=OPTIMIZERS,
+                   help="how the sting method deforms candidates: batched Gauss-Newton (default) or one SLSQP "
+                        "run each (the reference)")
     p.add_argument("--weights-figure", action="store_true", help="also write plan_weights.png (paper Fig. 6)")
     p.set_defaults(func=_cmd_plan)
 

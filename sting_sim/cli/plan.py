@@ -44,7 +44,7 @@ def prepare(args) -> tuple[Workspace, PlanQuery]:
         thetas=parse_theta_range(args.theta_range) if args.theta_range else None,
         weights=parse_floats(args.weights, 3, "--weights") if args.weights else None,
         kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max else None,
-        method=args.method)
+        method=args.method, optimizer=args.optimizer)
     return ws, query
 
 

@@ -178,7 +178,7 @@ def run_demo(args) -> int:
     out = Path(args.out)
     plan_args = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), out=str(out), map=None,
                                 probe=None, start=None, target=None, theta_range=None, weights=None,
-                                kappa_max=None, method=None, weights_figure=False)
+                                kappa_max=None, method=None, optimizer=None, weights_figure=False)
     result = plan_cmd.plan_and_write(plan_args, table=False)
     if result.selected is None:
         raise InputError(f"the default scenario has no feasible path: {result.failure_summary()}")

@@ -1,0 +1,288 @@
+"""The penetration-cost optimisation of many fan candidates at once (the `batched` optimizer).
+
+Each candidate b has a curvature polynomial of order n with p = [c_1 .. c_n, S] (c_0 = kappa0
+fixed), in the same scaled variables as planner.optimize, z = [c_k L^(k+1), S / L]. Everything
+to be driven to zero is a residual of one least-squares problem,
+
+    r = [ sqrt(S w_j) short_j ,  sqrt(rho) max(0, |kappa(s_i)| / kappa_lim - 1),
+          sqrt(rho) max(0, |kappa'(s_i)| / dkappa_lim - 1) ]
+
+short_j = max(0, D_c + margin - sd(x_j, y_j)) the penetration at the trapezoid points s_j = S j/M
+(the penetration cost is int short^2 ds), and the bounds as squared hinges at 41 points, at
+99.5 % of the limits as in planner.optimize. The four end-point equalities h(z) = 0 are kept
+in every step: Levenberg-Marquardt steps of the equality-constrained linear least-squares
+problem (a Gauss-Newton SQP step)
+
+    min |J dz + r|^2 + lambda |D dz|^2   subject to   A dz = -h,
+
+solved for the whole batch with one stacked KKT solve per iteration. A candidate is done when
+every residual is zero (no penetration with the margin, no bound exceeded) and h is small; it
+then gets the same minimum-norm Newton polish as planner.optimize, and the caller re-checks the
+exact bounds and the clearance sampled every 0.25 mm.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.cspace import ClearanceField
+from planner.curvature_path import end_state_and_jacobian, polyval_rows, theta_coeffs
+from planner.optimize import BOUND_MARGIN
+from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD, wrap_angle
+
+_GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
+HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
+EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
+MAX_ITER = 60
+# Done: no penetration of D_c + margin / 2 at the trapezoid points (at most ~1 mm apart, so the
+# 0.25 mm re-check of D_c holds between them), no bound exceeded beyond 0.4 % of its 99.5 %
+# target (0.995 x 1.004 < 1), and the end point met to 1e-7 (scaled) before polishing.
+DONE_SHORT_FRACTION = 0.5
+DONE_HINGE_EXCESS = 0.004
+CHECK_POINTS = np.linspace(0.0, 1.0, 41)
+S_BOUNDS = (0.3, 20.0)  # S between 0.3 and 20 chords
+STALL_WINDOW, STALL_GAIN = 8, 0.02  # a row whose merit fell less than 2 % in 8 iterations stops
+
+
+@dataclass(frozen=True)
+class BatchProblem:
+    """B end-point problems of one polynomial order, world frame (mm, rad, 1/mm)."""
+
+    starts: np.ndarray  # (B, 4) x0, y0, theta0, kappa0
+    goals: np.ndarray  # (B, 4) x, y, theta, kappa at s = S
+    kappa_max: float
+    dkappa_max: float
+    field: ClearanceField
+    margin_mm: float = 0.5
+
+
+@dataclass(frozen=True)
+class BatchOutcome:
+    success: np.ndarray  # (B,) bool: the end point polished (the caller checks the rest exactly)
+    done: np.ndarray  # (B,) bool: the residuals met their tolerances before polishing
+    coeffs: np.ndarray  # (B, n+1)
+    length: np.ndarray  # (B,) S [mm]
+    nit: np.ndarray  # (B,) iterations
+
+
+def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: np.ndarray, order: int,
+                   spacing_mm: float = 1.0, max_iter: int = MAX_ITER) -> BatchOutcome:
+    """Deform B initial paths (any lower order, padded with zero coefficients) into order-`order`
+    paths that meet the goals, leave the clearance with a margin and keep the bounds."""
+    B = len(problem.starts)
+    coeffs0 = np.zeros((B, order + 1))
+    coeffs0[:, : init_coeffs.shape[1]] = init_coeffs
+    coeffs0[:, 0] = problem.starts[:, 3]
+    chord = np.maximum(np.hypot(*(problem.goals[:, :2] - problem.starts[:, :2]).T), 1.0)
+    scale = _Scaling(chord, order)
+    n_intervals = max(32, int(np.ceil(init_length.max() / spacing_mm)))
+    model = _Residuals(problem, scale, n_intervals)
+    z = scale.to_z(coeffs0, init_length)
+    everyone = np.arange(B)
+    model.cost0 = np.maximum(model.penetration_cost(z), 1e-12)
+    state = model.evaluate(z, everyone)
+    lam = np.full(B, 1e-3)
+    nit = np.zeros(B, int)
+    best = state.merit.copy()  # merit at the last check of progress
+    active = ~state.done
+    for it in range(max_iter):
+        rows = np.flatnonzero(active)
+        if not len(rows):
+            break
+        current = state.rows(rows)
+        trial_z = z[rows] + _kkt_step(current.J, current.r, current.A, current.h, lam[rows])
+        trial_z[:, -1] = np.clip(trial_z[:, -1], *S_BOUNDS)
+        trial = model.evaluate(trial_z, rows)
+        better = trial.merit < current.merit
+        z[rows[better]] = trial_z[better]
+        state.put(rows[better], trial.rows(np.flatnonzero(better)))
+        lam[rows] = np.where(better, np.maximum(lam[rows] / 3, 1e-9), lam[rows] * 4)
+        nit[rows] += 1
+        active &= ~state.done & (lam < 1e8)
+        if (it + 1) % STALL_WINDOW == 0:  # drop rows that gained less than STALL_GAIN over the window
+            active &= state.merit < (1 - STALL_GAIN) * best
+            best = state.merit.copy()
+    coeffs, S = scale.from_z(z, problem.starts[:, 3])
+    coeffs, S, polished = polish_batch(problem.starts, problem.goals, coeffs, S)
+    success = polished & np.isfinite(coeffs).all(axis=1)
+    return BatchOutcome(success, state.done.copy(), coeffs, S, nit)
+
+
+class _Scaling:
+    """z = [c_k L^(k+1), S / L] <-> p = [c_1 .. c_n, S], L the chord per candidate."""
+
+    def __init__(self, chord, order):
+        self.L = chord
+        kpow = np.arange(2, order + 2)
+        self.to_p = np.column_stack([1.0 / chord[:, None] ** kpow, chord])  # dp/dz, (B, n+1)
+
+    def to_z(self, coeffs, S):
+        return np.column_stack([coeffs[:, 1:], S]) / self.to_p
+
+    def from_z(self, z, kappa0, rows=slice(None)):
+        p = z * self.to_p[rows]
+        return np.column_stack([kappa0, p[:, :-1]]), p[:, -1]
+
+
+@dataclass
+class _State:
+    """Residuals r (B, R), their Jacobian J (B, R, n+1), the end-point residual h (B, 4) with its
+    Jacobian A (B, 4, n+1), all in z; the merit; and whether done."""
+
+    r: np.ndarray
+    J: np.ndarray
+    h: np.ndarray
+    A: np.ndarray
+    merit: np.ndarray
+    done: np.ndarray
+
+    def rows(self, index) -> "_State":
+        return _State(*(getattr(self, name)[index] for name in _State.__dataclass_fields__))
+
+    def put(self, index, other: "_State") -> None:
+        for name in _State.__dataclass_fields__:
+            getattr(self, name)[index] = getattr(other, name)
+
+
+class _Residuals:
+    """The batch's residuals and Jacobians at z (see the module docstring)."""
+
+    def __init__(self, problem: BatchProblem, scale: _Scaling, n_intervals: int):
+        self.p, self.scale = problem, scale
+        self.u = np.linspace(0.0, 1.0, n_intervals + 1)
+        self.h_u = 1.0 / n_intervals
+        self.omega = np.full(n_intervals + 1, self.h_u)
+        self.omega[[0, -1]] /= 2
+        self.cost0 = np.ones(len(problem.starts))
+        self.node_u = (self.u[:-1, None] + self.h_u * (_GL3_T + 1) / 2).ravel()  # 3 nodes per interval
+        self.node_w = np.tile(self.h_u / 2 * _GL3_W, n_intervals)
+        n = scale.to_p.shape[1] - 1
+        self.k1 = np.arange(2, n + 2)  # powers k + 1 for k = 1 .. n
+        self.inv_k1 = 1.0 / self.k1
+        self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
+        self.row_scale = np.column_stack([1 / scale.L, 1 / scale.L, np.ones_like(scale.L), scale.L])
+
+    def penetration_cost(self, z) -> np.ndarray:
+        """int short^2 ds (trapezoid) of every row at z: the normalisation of its residuals."""
+        rows = np.arange(len(z))
+        coeffs, S = self.scale.from_z(z, self.p.starts[:, 3])
+        r_pen, _, _ = self._penetration(rows, coeffs, S)
+        return np.einsum("br,br->b", r_pen, r_pen)
+
+    def evaluate(self, z, rows) -> _State:
+        """The state of problems `rows` at their variables z (len(rows), n+1)."""
+        to_p = self.scale.to_p[rows]
+        coeffs, S = self.scale.from_z(z, self.p.starts[rows, 3], rows)
+        r_pen, J_pen, short = self._penetration(rows, coeffs, S)
+        r_hinge, J_hinge = self._hinges(coeffs, S)
+        norm = np.sqrt(self.cost0[rows])
+        r = np.concatenate([r_pen / norm[:, None], r_hinge], axis=1)
+        J = np.concatenate([J_pen / norm[:, None, None], J_hinge], axis=1) * to_p[:, None, :]
+        end, J_end = end_state_and_jacobian(self.p.starts[rows, :3], coeffs, S)
+        h = end - self.p.goals[rows]
+        h[:, 2] = wrap_angle(h[:, 2])
+        h *= self.row_scale[rows]
+        A = J_end * self.row_scale[rows][:, :, None] * to_p[:, None, :]
+        merit = np.einsum("br,br->b", r, r) + EQUALITY_WEIGHT * np.einsum("bi,bi->b", h, h)
+        done = ((short.max(axis=1) <= DONE_SHORT_FRACTION * self.p.margin_mm)
+                & (r_hinge.max(axis=1, initial=0.0) <= np.sqrt(HINGE_WEIGHT) * DONE_HINGE_EXCESS)
+                & (np.abs(h).max(axis=1) <= 1e-7))
+        return _State(r, J, h, A, merit, done)
+
+    def _penetration(self, rows, coeffs, S):
+        """r_j = sqrt(S w_j) short_j at the trapezoid points, dr/dp (B, M+1, n+1) and short.
+        Positions as complex numbers x + i y = int exp(i theta) ds, one cumulative sum for both."""
+        B, n1 = coeffs.shape
+        u = self.u
+        s_nodes = S[:, None] * self.node_u  # (B, 3M), node_u = u_i + h (t_q + 1) / 2 per interval
+        th_poly = theta_coeffs(self.p.starts[rows, 2], coeffs)
+        e = np.exp(1j * polyval_rows(th_poly, s_nodes)) * (S[:, None] * self.node_w)  # exp(i theta) ds
+        zero = np.zeros((B, 1), complex)
+        xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
+            [zero, np.cumsum(e.reshape(B, -1, 3).sum(axis=2), axis=1)], axis=1)
+        # d theta / d c_k = s^(k+1) / (k+1) at the nodes; point j integrates the nodes before it
+        P = (s_nodes[..., None] ** self.k1) * self.inv_k1  # (B, 3M, n)
+        dxy_dc = 1j * np.cumsum(np.einsum("bm,bmk->bmk", e, P).reshape(B, -1, 3, n1 - 1).sum(axis=2), axis=1)
+        dxy_dc = np.concatenate([np.zeros((B, 1, n1 - 1), complex), dxy_dc], axis=1)
+        dxy_dS = u * np.exp(1j * polyval_rows(th_poly, S[:, None] * u))  # d s_j / d S = u_j: along the path
+        sd, gx, gy = self.p.field.grid.bilinear_with_gradient(self.p.field.signed_mm, xy.real, xy.imag)
+        short = np.maximum(0.0, self.p.field.clearance_mm + self.p.margin_mm - sd)
+        root = np.sqrt(S[:, None] * self.omega)  # sqrt(S w_j)
+        g = np.where(short > 0, gx - 1j * gy, 0.0) * root  # conj(grad) so that Re(g dxy) = grad . dxy
+        J = np.empty((B, len(u), n1))
+        J[..., :-1] = -(g[..., None] * dxy_dc).real
+        J[..., -1] = -(g * dxy_dS).real + short * np.sqrt(self.omega) / (2 * np.sqrt(S[:, None]))
+        return root * short, J, short
+
+    def _hinges(self, coeffs, S):
+        """sqrt(rho) max(0, |kappa| / lim - 1) and the same for kappa' at the check points, with
+        their Jacobians: kappa(S u) = sum_k c_k S^k u^k is one product with u's Vandermonde."""
+        B, n1 = coeffs.shape
+        V = self.vander[:, :n1]  # u^k, (41, n+1)
+        S_pow = S[:, None] ** np.arange(n1)
+        a = coeffs * S_pow  # kappa(S u) = V a
+        k = np.arange(n1)
+        kap = a @ V.T
+        dkap = (a[:, 1:] * k[1:] / S[:, None]) @ V[:, : n1 - 1].T  # kappa'(S u)
+        ddkap = (a[:, 2:] * (k[2:] * k[1:-1]) / S[:, None] ** 2) @ V[:, : n1 - 2].T if n1 > 2 else 0 * kap
+        # d kappa / d c_k = (S u)^k, d kappa / d S = u kappa'; likewise for kappa'
+        dkap_dp = np.concatenate([(S_pow[:, None, 1:] * V[None, :, 1:]), (CHECK_POINTS * dkap)[..., None]], axis=2)
+        ddkap_dp = np.concatenate([np.zeros((B, len(CHECK_POINTS), 1)),
+                                   k[2:] * (S_pow[:, None, 1:-1] * V[None, :, 1:-1])], axis=2) if n1 > 2 else \
+            np.zeros((B, len(CHECK_POINTS), n1 - 1))
+        ddkap_dp = np.concatenate([ddkap_dp, (CHECK_POINTS * ddkap)[..., None]], axis=2)
+        value = np.concatenate([kap / (BOUND_MARGIN * self.p.kappa_max), dkap / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)
+        jac = np.concatenate([dkap_dp / (BOUND_MARGIN * self.p.kappa_max),
+                              ddkap_dp / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)
+        over = np.abs(value) > 1
+        rho = np.sqrt(HINGE_WEIGHT)
+        return rho * np.where(over, np.abs(value) - 1, 0.0), rho * np.where(over, np.sign(value), 0.0)[..., None] * jac
+
+
+def _kkt_step(J, r, A, h, lam):
+    """dz of min |J dz + r|^2 + lam |D dz|^2 s.t. A dz = -h for each row (D^2 = diag(J'J) + eps)."""
+    H = np.einsum("bri,brj->bij", J, J)
+    g = np.einsum("bri,br->bi", J, r)
+    n = H.shape[-1]
+    diag = np.einsum("bii->bi", H)
+    damping = lam[:, None] * (diag + 1e-9 * (diag.max(axis=1, keepdims=True) + 1e-12))
+    K = np.zeros((len(J), n + 4, n + 4))
+    K[:, :n, :n] = H + damping[:, :, None] * np.eye(n)
+    K[:, :n, n:] = np.swapaxes(A, 1, 2)
+    K[:, n:, :n] = A
+    rhs = np.concatenate([-g, -h], axis=1)
+    try:
+        sol = np.linalg.solve(K, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        sol = (np.linalg.pinv(K) @ rhs[..., None])[..., 0]
+    return sol[:, :n]
+
+
+def polish_batch(starts, goals, coeffs, S, steps: int = 8):
+    """Minimum-norm Newton steps on the end-point equalities alone, for every row at once
+    (planner.optimize's polish, batched). Returns coeffs, S and which rows meet ACCEPT_*."""
+    coeffs, S = coeffs.copy(), S.copy()
+    n1 = coeffs.shape[1]
+    for _ in range(steps):
+        end, J = end_state_and_jacobian(starts[:, :3], coeffs, S)
+        r = end - goals
+        r[:, 2] = wrap_angle(r[:, 2])
+        met = (np.abs(r[:, :2]).max(axis=1) <= TOL_MM) & (np.abs(r[:, 2]) <= TOL_RAD) & (np.abs(r[:, 3]) <= TOL_KAPPA)
+        if met.all():
+            break
+        col = np.column_stack([S[:, None] ** -np.arange(1.0, n1), np.ones_like(S)])  # S^-k, as in the cubic solver
+        Jc = J * col[:, None, :]
+        with np.errstate(all="ignore"):
+            try:
+                y = np.linalg.solve(Jc @ np.swapaxes(Jc, 1, 2), -r[..., None])
+            except np.linalg.LinAlgError:
+                y = np.linalg.pinv(Jc @ np.swapaxes(Jc, 1, 2)) @ -r[..., None]
+            dq = (np.swapaxes(Jc, 1, 2) @ y)[..., 0] * col
+        dq[met] = 0.0
+        coeffs[:, 1:] += dq[:, :-1]
+        S += dq[:, -1]
+    end, _ = end_state_and_jacobian(starts[:, :3], coeffs, S)
+    r = end - goals
+    ok = ((np.abs(r[:, :2]).max(axis=1) <= ACCEPT_MM) & (np.abs(wrap_angle(r[:, 2])) <= ACCEPT_RAD)
+          & (np.abs(r[:, 3]) <= ACCEPT_KAPPA) & (S > 0))
+    return coeffs, S, ok

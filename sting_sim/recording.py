@@ -8,6 +8,7 @@ behind it. Drake's Meshcat tone-maps materials by default, which shifts greys (2
 226), so the map's material has tone mapping switched off.
 """
 
+import json
 import logging
 import tempfile
 from pathlib import Path
@@ -27,6 +28,29 @@ DEPTH = {"map": 0.0, "cspace": -0.1, "candidates": -0.2, "body": -0.3, "selected
 STATUS_RGBA = {"feasible": Rgba(0.17, 0.63, 0.17, 1), "curvature": Rgba(1.0, 0.5, 0.05, 1),
                "curvature_rate": Rgba(0.9, 0.76, 0.0, 1), "collision": Rgba(0.84, 0.15, 0.16, 1),
                "no_convergence": Rgba(0.5, 0.5, 0.5, 1)}
+CAMERA_DEPTH = -100.0  # [mm] on Y, in front of everything drawn (within Drake's 2-D near/far of +-1000)
+FIT_SCRIPT = """<script>
+(function () {  // see _fit_window_to_pane
+  const [cx, cy, hx, hy] = WINDOW;  // centre and half extents [mm]
+  const meshcat_resize = viewer.set_3d_pane_size.bind(viewer);
+  viewer.set_3d_pane_size = function (width, height) {
+    meshcat_resize(width, height);
+    const camera = viewer.camera;
+    width = width || viewer.dom_element.offsetWidth;
+    height = height || viewer.dom_element.offsetHeight;
+    if (!camera.isOrthographicCamera || !(width > 0 && height > 0)) return;
+    const mm_per_px = Math.max(2 * hx / width, 2 * hy / height);
+    camera.left = cx - mm_per_px * width / 2;
+    camera.right = cx + mm_per_px * width / 2;
+    camera.top = cy + mm_per_px * height / 2;
+    camera.bottom = cy - mm_per_px * height / 2;
+    camera.updateProjectionMatrix();
+    viewer.set_dirty();
+  };
+  viewer.set_3d_pane_size();
+})();
+</script>
+"""
 
 
 def _xz(x, y, depth):
@@ -72,7 +96,8 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
     """Build the scene and the animation and save Meshcat's StaticHtml() atomically.
 
     candidates: [(status, x, y)] in mm; selected: (x, y) of the selected path or None;
-    log: a SimLog; window: (x0, x1, y0, y1) [mm] shown by the orthographic camera."""
+    log: a SimLog; window: (x0, x1, y0, y1) [mm] in the planner frame, shown whole and centred in the
+    browser pane at any size (the longer side of the pane shows more of the map around it)."""
     params = MeshcatParams()
     params.port = 0  # any free port, so runs can share a machine
     drake_log = logging.getLogger("drake")
@@ -90,9 +115,27 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
             meshcat.SetTriangleMesh("/selected", v, f, Rgba(0.0, 0.9, 1.0, 1))
         _animate(meshcat, log, probe_diameter_mm)
         x0, x1, y0, y1 = window
-        meshcat.Set2dRenderMode(RigidTransform([0.0, -100.0, 0.0]), x0, x1, y0, y1)
+        # The camera stays on the world's X = Z = 0 line: Meshcat's orbit controls turn it towards the origin.
+        meshcat.Set2dRenderMode(RigidTransform([0.0, CAMERA_DEPTH, 0.0]), x0, x1, y0, y1)
         html = meshcat.StaticHtml()
-    atomic_write_bytes(html_path, html.encode())
+    atomic_write_bytes(html_path, _fit_window_to_pane(html, window).encode())
+
+
+def _fit_window_to_pane(html, window):
+    """Make the viewer show `window` (x0, x1, y0, y1) [mm] whole and centred in a pane of any size.
+
+    Meshcat's resize handler (viewer.set_3d_pane_size, called on load, on resize and when the camera is
+    set) keeps an orthographic camera's left, top and bottom and sets right = left + pane width *
+    (top - bottom) / pane height: the view stays anchored at its left edge and always spans the same
+    height, so a wide pane shows empty space on the right and a tall one cuts the right side off. No
+    fixed camera setting fits both, so the page wraps the handler: after Meshcat's own resizing, the
+    frustum becomes the smallest one centred on the window that holds it at the pane's aspect ratio
+    (frustum x, y are world x, y here, as the camera sits at x = y = 0)."""
+    x0, x1, y0, y1 = (float(v) for v in window)
+    script = FIT_SCRIPT.replace("WINDOW", json.dumps([(x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2]))
+    if html.count("</body>") != 1 or "var viewer = new MeshCat.Viewer" not in html:
+        raise RuntimeError("unexpected Meshcat StaticHtml layout")
+    return html.replace("</body>", script + "</body>")
 
 
 def _animate(meshcat, log, probe_diameter_mm):

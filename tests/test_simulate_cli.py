@@ -3,6 +3,7 @@
 import json
 import shutil
 import subprocess
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -59,18 +60,21 @@ def test_simulate_with_noise_logs_the_measured_pose(cli, demo, tmp_path):
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (installed by .ci/run)")
-def test_recording_html_draws_the_scene_offline(demo, tmp_path):
+@pytest.mark.parametrize("width, height", [(1200, 900), (900, 1200)])
+def test_recording_html_draws_the_scene_offline(demo, tmp_path, width, height):
+    from sting_sim.cli.simulate import _window
+
     _, out = demo
     html = (out / "recording.html").read_text()
     assert "<script" in html and 'src="http' not in html  # self-contained
     shot = tmp_path / "shot.png"
     subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                     "--disable-component-update", "--disable-sync", "--no-first-run",
-                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=900,900",
+                    f"--user-data-dir={tmp_path / 'profile'}", f"--window-size={width},{height}",
                     "--virtual-time-budget=3000", f"--screenshot={shot}", (out / "recording.html").as_uri()],
                    capture_output=True, timeout=120)
     img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (900, 900)
+    assert img is not None and img.shape[:2] == (height, width)
     grey = img[:, :, 0].astype(int)
     is_grey = (np.abs(img[:, :, 0].astype(int) - img[:, :, 1]) <= 1) & (np.abs(img[:, :, 1].astype(int) - img[:, :, 2]) <= 1)
     for level in (0, 51, 102, 153, 204, 255):  # the map in its true grey levels, untone-mapped
@@ -78,6 +82,21 @@ def test_recording_html_draws_the_scene_offline(demo, tmp_path):
     b, g, r = (img[:, :, i].astype(int) for i in range(3))
     teal = (r < 50) & (g > r + 30) & (b > r + 30)  # the selected path (lit cyan), never a map grey
     assert teal.sum() > 200
+
+    # Meshcat's background here is white like the map's 255 level, so the framing is checked on the
+    # selected path instead: with the map window fitted whole and centred in the pane, the path's
+    # bounding box lands where that fit puts it (give or take the tip sphere and the ribbon width).
+    plan, log = json.loads((out / "plan.json").read_text()), json.loads((out / "sim.json").read_text())["log"]
+    x0, x1, y0, y1 = _window(SimpleNamespace(record=plan), SimpleNamespace(x=np.array(log["x"]), y=np.array(log["y"])))
+    px_per_mm = min(width / (x1 - x0), height / (y1 - y0))  # the window just fits
+    px, py = np.array(plan["path"]["x"]), np.array(plan["path"]["y"])
+    expected = np.array([width / 2 + (px.min() - (x0 + x1) / 2) * px_per_mm,  # left, right, top, bottom [px]
+                         width / 2 + (px.max() - (x0 + x1) / 2) * px_per_mm,
+                         height / 2 - (py.max() - (y0 + y1) / 2) * px_per_mm,
+                         height / 2 - (py.min() - (y0 + y1) / 2) * px_per_mm])
+    rows, cols = np.nonzero(teal)
+    seen = np.array([cols.min(), cols.max(), rows.min(), rows.max()])
+    assert np.all(np.abs(seen - expected) < 0.025 * min(width, height)), (seen, expected.round())
 
 
 @pytest.mark.parametrize("args, words", [

@@ -33,7 +33,8 @@ from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_M
 _GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
-MAX_ITER = 60
+MAX_ITER = 30
+ORDER4_MAX_ITER = 8  # order 4 has one degree of freedom beyond the end point: a short warm-up for max_order
 # Done: no penetration of D_c + margin / 2 at the trapezoid points (at most ~1 mm apart, so the
 # 0.25 mm re-check of D_c holds between them), no bound exceeded beyond 0.4 % of its 99.5 %
 # target (0.995 x 1.004 < 1), and the end point met to 1e-7 (scaled) before polishing.
@@ -41,7 +42,8 @@ DONE_SHORT_FRACTION = 0.5
 DONE_HINGE_EXCESS = 0.004
 CHECK_POINTS = np.linspace(0.0, 1.0, 41)
 S_BOUNDS = (0.3, 20.0)  # S between 0.3 and 20 chords
-STALL_WINDOW, STALL_GAIN = 8, 0.02  # a row whose merit fell less than 2 % in 8 iterations stops
+PROJECTION_STEPS = 2
+STALL_WINDOW, STALL_GAIN = 6, 0.05  # a row whose merit fell less than 5 % in 6 iterations stops
 
 
 @dataclass(frozen=True)
@@ -63,19 +65,26 @@ class BatchOutcome:
     coeffs: np.ndarray  # (B, n+1)
     length: np.ndarray  # (B,) S [mm]
     nit: np.ndarray  # (B,) iterations
+    merit: np.ndarray  # (B,) final merit, relative to the starting penetration cost (1 at the start)
 
 
 def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: np.ndarray, order: int,
-                   spacing_mm: float = 1.0, max_iter: int = MAX_ITER) -> BatchOutcome:
+                   accept=None, spacing_mm: float = 1.0, max_iter: int | None = None) -> BatchOutcome:
     """Deform B initial paths (any lower order, padded with zero coefficients) into order-`order`
-    paths that meet the goals, leave the clearance with a margin and keep the bounds."""
+    paths that meet the goals, leave the clearance with a margin and keep the bounds.
+
+    `accept(rows, coeffs, S) -> bool mask`, if given, is the caller's exact feasibility check:
+    a row still iterating whose residuals say it is near feasible (clearance D_c at the
+    trapezoid points, no bound exceeded) is polished and offered to it, and stops there if
+    accepted (the residuals' own tolerances are stricter than the check)."""
     B = len(problem.starts)
+    max_iter = max_iter or (ORDER4_MAX_ITER if order == 4 else MAX_ITER)
     coeffs0 = np.zeros((B, order + 1))
     coeffs0[:, : init_coeffs.shape[1]] = init_coeffs
     coeffs0[:, 0] = problem.starts[:, 3]
     chord = np.maximum(np.hypot(*(problem.goals[:, :2] - problem.starts[:, :2]).T), 1.0)
     scale = _Scaling(chord, order)
-    n_intervals = max(32, int(np.ceil(init_length.max() / spacing_mm)))
+    n_intervals = max(16, int(np.ceil(init_length.max() / spacing_mm)))
     model = _Residuals(problem, scale, n_intervals)
     z = scale.to_z(coeffs0, init_length)
     everyone = np.arange(B)
@@ -91,6 +100,8 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
             break
         current = state.rows(rows)
         trial_z = z[rows] + _kkt_step(current.J, current.r, current.A, current.h, lam[rows])
+        if order > 4:
+            trial_z = model.project(trial_z, rows)
         trial_z[:, -1] = np.clip(trial_z[:, -1], *S_BOUNDS)
         trial = model.evaluate(trial_z, rows)
         better = trial.merit < current.merit
@@ -99,13 +110,20 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
         lam[rows] = np.where(better, np.maximum(lam[rows] / 3, 1e-9), lam[rows] * 4)
         nit[rows] += 1
         active &= ~state.done & (lam < 1e8)
+        if accept is not None and (active & state.near).any():
+            rows = np.flatnonzero(active & state.near)
+            coeffs, S, ok = polish_batch(problem.starts[rows], problem.goals[rows],
+                                         *scale.from_z(z[rows], problem.starts[rows, 3], rows))
+            good = ok & accept(rows, coeffs, S)
+            z[rows[good]] = scale.to_z(coeffs[good], S[good], rows[good])
+            active[rows[good]] = False
         if (it + 1) % STALL_WINDOW == 0:  # drop rows that gained less than STALL_GAIN over the window
             active &= state.merit < (1 - STALL_GAIN) * best
             best = state.merit.copy()
     coeffs, S = scale.from_z(z, problem.starts[:, 3])
     coeffs, S, polished = polish_batch(problem.starts, problem.goals, coeffs, S)
     success = polished & np.isfinite(coeffs).all(axis=1)
-    return BatchOutcome(success, state.done.copy(), coeffs, S, nit)
+    return BatchOutcome(success, state.done.copy(), coeffs, S, nit, state.merit.copy())
 
 
 class _Scaling:
@@ -116,8 +134,8 @@ class _Scaling:
         kpow = np.arange(2, order + 2)
         self.to_p = np.column_stack([1.0 / chord[:, None] ** kpow, chord])  # dp/dz, (B, n+1)
 
-    def to_z(self, coeffs, S):
-        return np.column_stack([coeffs[:, 1:], S]) / self.to_p
+    def to_z(self, coeffs, S, rows=slice(None)):
+        return np.column_stack([coeffs[:, 1:], S]) / self.to_p[rows]
 
     def from_z(self, z, kappa0, rows=slice(None)):
         p = z * self.to_p[rows]
@@ -127,7 +145,8 @@ class _Scaling:
 @dataclass
 class _State:
     """Residuals r (B, R), their Jacobian J (B, R, n+1), the end-point residual h (B, 4) with its
-    Jacobian A (B, 4, n+1), all in z; the merit; and whether done."""
+    Jacobian A (B, 4, n+1), all in z; the merit; whether done, and whether near enough to
+    feasible to be worth the caller's exact check."""
 
     r: np.ndarray
     J: np.ndarray
@@ -135,6 +154,7 @@ class _State:
     A: np.ndarray
     merit: np.ndarray
     done: np.ndarray
+    near: np.ndarray
 
     def rows(self, index) -> "_State":
         return _State(*(getattr(self, name)[index] for name in _State.__dataclass_fields__))
@@ -157,8 +177,7 @@ class _Residuals:
         self.node_u = (self.u[:-1, None] + self.h_u * (_GL3_T + 1) / 2).ravel()  # 3 nodes per interval
         self.node_w = np.tile(self.h_u / 2 * _GL3_W, n_intervals)
         n = scale.to_p.shape[1] - 1
-        self.k1 = np.arange(2, n + 2)  # powers k + 1 for k = 1 .. n
-        self.inv_k1 = 1.0 / self.k1
+        self.inv_k1 = 1.0 / np.arange(2, n + 2)  # 1 / (k + 1) for k = 1 .. n
         self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
         self.row_scale = np.column_stack([1 / scale.L, 1 / scale.L, np.ones_like(scale.L), scale.L])
 
@@ -169,6 +188,27 @@ class _Residuals:
         r_pen, _, _ = self._penetration(rows, coeffs, S)
         return np.einsum("br,br->b", r_pen, r_pen)
 
+    def project(self, z, rows, steps: int = PROJECTION_STEPS):
+        """z moved back onto the end-point equalities by minimum-norm Newton steps: the step's
+        second-order correction, so that the merit compares points that meet the end point
+        (the equalities are curved, and a linearised step leaves them by its square)."""
+        for _ in range(steps):
+            coeffs, S = self.scale.from_z(z, self.p.starts[rows, 3], rows)
+            h, A = self._end(rows, coeffs, S)
+            with np.errstate(all="ignore"):
+                y = np.linalg.solve(A @ np.swapaxes(A, 1, 2), -h[..., None])
+            step = (np.swapaxes(A, 1, 2) @ y)[..., 0]
+            z = z + np.where(np.isfinite(step), step, 0.0)
+        return z
+
+    def _end(self, rows, coeffs, S):
+        """The scaled end-point residual h (B, 4) and its Jacobian in z (B, 4, n+1)."""
+        end, J_end = end_state_and_jacobian(self.p.starts[rows, :3], coeffs, S)
+        h = end - self.p.goals[rows]
+        h[:, 2] = wrap_angle(h[:, 2])
+        h *= self.row_scale[rows]
+        return h, J_end * self.row_scale[rows][:, :, None] * self.scale.to_p[rows][:, None, :]
+
     def evaluate(self, z, rows) -> _State:
         """The state of problems `rows` at their variables z (len(rows), n+1)."""
         to_p = self.scale.to_p[rows]
@@ -178,16 +218,13 @@ class _Residuals:
         norm = np.sqrt(self.cost0[rows])
         r = np.concatenate([r_pen / norm[:, None], r_hinge], axis=1)
         J = np.concatenate([J_pen / norm[:, None, None], J_hinge], axis=1) * to_p[:, None, :]
-        end, J_end = end_state_and_jacobian(self.p.starts[rows, :3], coeffs, S)
-        h = end - self.p.goals[rows]
-        h[:, 2] = wrap_angle(h[:, 2])
-        h *= self.row_scale[rows]
-        A = J_end * self.row_scale[rows][:, :, None] * to_p[:, None, :]
+        h, A = self._end(rows, coeffs, S)
         merit = np.einsum("br,br->b", r, r) + EQUALITY_WEIGHT * np.einsum("bi,bi->b", h, h)
-        done = ((short.max(axis=1) <= DONE_SHORT_FRACTION * self.p.margin_mm)
-                & (r_hinge.max(axis=1, initial=0.0) <= np.sqrt(HINGE_WEIGHT) * DONE_HINGE_EXCESS)
-                & (np.abs(h).max(axis=1) <= 1e-7))
-        return _State(r, J, h, A, merit, done)
+        worst_short, worst_hinge = short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT)
+        small_h = np.abs(h).max(axis=1) <= 1e-7
+        done = (worst_short <= DONE_SHORT_FRACTION * self.p.margin_mm) & (worst_hinge <= DONE_HINGE_EXCESS) & small_h
+        near = (worst_short <= self.p.margin_mm) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
+        return _State(r, J, h, A, merit, done, near)
 
     def _penetration(self, rows, coeffs, S):
         """r_j = sqrt(S w_j) short_j at the trapezoid points, dr/dp (B, M+1, n+1) and short.
@@ -201,8 +238,9 @@ class _Residuals:
         xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
             [zero, np.cumsum(e.reshape(B, -1, 3).sum(axis=2), axis=1)], axis=1)
         # d theta / d c_k = s^(k+1) / (k+1) at the nodes; point j integrates the nodes before it
-        P = (s_nodes[..., None] ** self.k1) * self.inv_k1  # (B, 3M, n)
-        dxy_dc = 1j * np.cumsum(np.einsum("bm,bmk->bmk", e, P).reshape(B, -1, 3, n1 - 1).sum(axis=2), axis=1)
+        powers = np.cumprod(np.broadcast_to(s_nodes[..., None], s_nodes.shape + (n1,)), axis=2)  # s^1 .. s^(n+1)
+        eP = (e[..., None] * powers[..., 1:]) * self.inv_k1  # exp(i theta) ds s^(k+1) / (k+1), (B, 3M, n)
+        dxy_dc = 1j * np.cumsum(eP.reshape(B, -1, 3, n1 - 1).sum(axis=2), axis=1)
         dxy_dc = np.concatenate([np.zeros((B, 1, n1 - 1), complex), dxy_dc], axis=1)
         dxy_dS = u * np.exp(1j * polyval_rows(th_poly, S[:, None] * u))  # d s_j / d S = u_j: along the path
         sd, gx, gy = self.p.field.grid.bilinear_with_gradient(self.p.field.signed_mm, xy.real, xy.imag)
@@ -227,10 +265,9 @@ class _Residuals:
         ddkap = (a[:, 2:] * (k[2:] * k[1:-1]) / S[:, None] ** 2) @ V[:, : n1 - 2].T if n1 > 2 else 0 * kap
         # d kappa / d c_k = (S u)^k, d kappa / d S = u kappa'; likewise for kappa'
         dkap_dp = np.concatenate([(S_pow[:, None, 1:] * V[None, :, 1:]), (CHECK_POINTS * dkap)[..., None]], axis=2)
-        ddkap_dp = np.concatenate([np.zeros((B, len(CHECK_POINTS), 1)),
-                                   k[2:] * (S_pow[:, None, 1:-1] * V[None, :, 1:-1])], axis=2) if n1 > 2 else \
-            np.zeros((B, len(CHECK_POINTS), n1 - 1))
-        ddkap_dp = np.concatenate([ddkap_dp, (CHECK_POINTS * ddkap)[..., None]], axis=2)
+        # d kappa' / d c_k = k (S u)^(k-1): 1 for c_1, then k S^(k-1) u^(k-1)
+        ddkap_dc = k[1:] * (S_pow[:, None, :-1] * V[None, :, :-1])
+        ddkap_dp = np.concatenate([ddkap_dc, (CHECK_POINTS * ddkap)[..., None]], axis=2)
         value = np.concatenate([kap / (BOUND_MARGIN * self.p.kappa_max), dkap / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)
         jac = np.concatenate([dkap_dp / (BOUND_MARGIN * self.p.kappa_max),
                               ddkap_dp / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)

@@ -29,6 +29,7 @@ METHODS = ("sting", "paper", "thompson", "cubic")
 # their costs are not sums of squares.
 OPTIMIZERS = ("batched", "slsqp")
 NEIGHBOUR_SWEEPS = 3  # rounds of re-aiming rescued neighbours at the candidates still infeasible
+FINISH_MERIT = 0.5  # Gauss-Newton results this close (merit relative to its start) are finished by SLSQP
 FEASIBLE, NO_CONVERGENCE = "feasible", "no_convergence"
 CURVATURE, CURVATURE_RATE, COLLISION = VIOLATIONS = ("curvature", "curvature_rate", "collision")  # precedence
 STATUSES = (FEASIBLE, *VIOLATIONS, NO_CONVERGENCE)  # a candidate's status is one of these
@@ -194,74 +195,107 @@ def _deform(cand: Candidate, query: PlanQuery, cost, riskmap, field_, neighbour=
     return best
 
 
-def _deform_batched(candidates: list[Candidate], query: PlanQuery, riskmap, field_) -> list[Candidate]:
-    """The sting method's deformation of every candidate worth it, all at once: order 4, then
-    max_order from the order-4 result, as _deform does one by one; then rounds in which a
-    rescued neighbour in the fan is re-aimed at a candidate still infeasible (and deformed from
-    there when re-aiming alone does not make it feasible)."""
-    out = list(candidates)
+@dataclass(frozen=True)
+class _Rows:
+    """Every candidate of one or more fans, flattened: its start and goal postures (N, 4) and
+    which fan it belongs to (neighbours are re-aimed only within a fan)."""
+
+    starts: np.ndarray
+    goals: np.ndarray
+    fan: np.ndarray
+
+    def path(self, i, coeffs, length) -> CurvaturePath:
+        return CurvaturePath(tuple(self.starts[i, :3]), coeffs, float(length))
+
+
+def _deform_batched(out: list[Candidate], rows: _Rows, query: PlanQuery, riskmap, field_) -> None:
+    """The sting method's deformation of every candidate worth it, all at once (in place): order
+    4, then max_order from the order-4 result, as _deform does one by one; then rounds in which
+    a rescued neighbour in the fan is re-aimed at a candidate still infeasible (and deformed
+    from there when re-aiming alone does not make it feasible)."""
     todo = [i for i, c in enumerate(out) if _worth_deforming(c, query)]
     init = {i: out[i].path for i in todo}
+    merit = {}
     for order in sorted({4, query.max_order}):
         todo = [i for i in todo if out[i].status != FEASIBLE]
-        _deform_rows(out, todo, init, order, query, riskmap, field_)
-    rescued = lambda i: 0 <= i < len(out) and out[i].status == FEASIBLE and out[i].stage != "cubic"  # noqa: E731
+        merit = _deform_rows(out, rows, todo, init, order, query, riskmap, field_)
+
+    def rescued(i, j):
+        return (0 <= j < len(out) and rows.fan[j] == rows.fan[i] and out[j].status == FEASIBLE
+                and out[j].stage != "cubic")
+
     tried = set()
     for _ in range(NEIGHBOUR_SWEEPS):
         pairs = [(i, j) for i in todo if out[i].status != FEASIBLE for j in (i - 1, i + 1)
-                 if rescued(j) and (i, j) not in tried]
+                 if rescued(i, j) and (i, j) not in tried]
         pairs = list({i: j for i, j in pairs}.items())  # one neighbour per candidate
         if not pairs:
             break
         tried.update(pairs)
-        warm = _retarget_rows(out, pairs, query)
+        warm = _retarget_rows(out, rows, pairs)
         verdicts = evaluate_batch([warm[i] for i, _ in pairs], riskmap, field_, query)
         for (i, _), (violations, metrics) in zip(pairs, verdicts):
             if not violations:
                 out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, warm[i], PenetrationCost.name,
                                          violations, metrics)
         still = [i for i, _ in pairs if out[i].status != FEASIBLE]
-        for order in sorted({len(warm[i].coeffs) - 1 for i in still}):
-            _deform_rows(out, [i for i in still if warm[i].order == order], warm, order, query, riskmap, field_)
+        for order in sorted({warm[i].order for i in still}):
+            _deform_rows(out, rows, [i for i in still if warm[i].order == order], warm, order, query, riskmap, field_)
         todo = [i for i in todo if out[i].status != FEASIBLE]
-    return out
+    _finish_with_slsqp(out, rows, [i for i in todo if merit.get(i, 1.0) < FINISH_MERIT], init, query, riskmap, field_)
 
 
-def _goals(out, rows, query):
-    return np.array([[query.target[0], query.target[1], out[i].theta_T, out[i].kappa_T] for i in rows], float)
+def _finish_with_slsqp(out, rows: _Rows, todo, init, query, riskmap, field_) -> None:
+    """SLSQP (the reference optimizer) from the Gauss-Newton result, for the few candidates that
+    Gauss-Newton brought close but did not finish: its quasi-Newton Hessian copes better with
+    the large residuals of a path still deep in an obstacle."""
+    cost = PenetrationCost(field_)
+    for i in todo:
+        goal = Goal(tuple(rows.starts[i]), tuple(rows.goals[i]), query.kappa_max, query.dkappa_max)
+        outcome = optimize_path(goal, init[i], query.max_order, cost, constrain_curvature=True)
+        if outcome.success:
+            new = _candidate(out[i].theta_T, out[i].kappa_T, outcome.path, cost.name, riskmap, field_, query)
+            if new.status == FEASIBLE:
+                out[i] = new
 
 
-def _deform_rows(out, rows, init, order, query, riskmap, field_) -> None:
-    """Deform candidates `rows` at `order` from init[i]; keep a result that is feasible or fails
-    no more constraints than the candidate did, and make it the next init."""
-    if not rows:
-        return
-    starts = np.tile(query.start, (len(rows), 1))
-    problem = BatchProblem(starts, _goals(out, rows, query), query.kappa_max, query.dkappa_max, field_)
-    width = max(len(init[i].coeffs) for i in rows)
-    coeffs = np.array([np.pad(init[i].coeffs, (0, width - len(init[i].coeffs))) for i in rows])
-    outcome = optimize_batch(problem, coeffs, np.array([init[i].length for i in rows]), order)
+def _deform_rows(out, rows: _Rows, todo, init, order, query, riskmap, field_) -> dict:
+    """Deform candidates `todo` at `order` from init[i]; keep a result that is feasible or fails
+    no more constraints than the candidate did, and make it the next init. Returns each
+    candidate's final merit relative to its start (planner.batch_optimize)."""
+    if not todo:
+        return {}
+    problem = BatchProblem(rows.starts[todo], rows.goals[todo], query.kappa_max, query.dkappa_max, field_)
+    width = max(len(init[i].coeffs) for i in todo)
+    coeffs = np.array([np.pad(init[i].coeffs, (0, width - len(init[i].coeffs))) for i in todo])
+
+    def accept(batch_rows, coeffs, lengths):  # evaluate_batch's exact check, mid-optimisation
+        paths = [rows.path(todo[k], c, S) for k, c, S in zip(batch_rows, coeffs, lengths)]
+        return np.array([not v for v, _ in evaluate_batch(paths, riskmap, field_, query)], bool)
+
+    outcome = optimize_batch(problem, coeffs, np.array([init[i].length for i in todo]), order, accept)
     kept = [k for k, ok in enumerate(outcome.success) if ok]
-    paths = [CurvaturePath(tuple(query.start[:3]), outcome.coeffs[k], float(outcome.length[k])) for k in kept]
+    paths = [rows.path(todo[k], outcome.coeffs[k], outcome.length[k]) for k in kept]
     for k, path, (violations, metrics) in zip(kept, paths, evaluate_batch(paths, riskmap, field_, query)):
-        i = rows[k]
+        i = todo[k]
         if not violations or len(violations) <= len(out[i].violations):
             out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, path, PenetrationCost.name, violations, metrics)
             init[i] = path
+    return {i: float(outcome.merit[k]) if outcome.success[k] else np.inf for k, i in enumerate(todo)}
 
 
-def _retarget_rows(out, pairs, query) -> dict:
+def _retarget_rows(out, rows: _Rows, pairs) -> dict:
     """Candidate i's goal reached from neighbour j's path by minimum-norm Newton steps (batched
     planner.optimize.retarget); the neighbour's path itself where that fails."""
     warm = {}
     for order in sorted({out[j].path.order for _, j in pairs}):
         group = [(i, j) for i, j in pairs if out[j].path.order == order]
+        mine = [i for i, _ in group]
         coeffs = np.array([out[j].path.coeffs for _, j in group])
         lengths = np.array([out[j].path.length for _, j in group])
-        starts = np.tile(query.start, (len(group), 1))
-        coeffs, lengths, ok = polish_batch(starts, _goals(out, [i for i, _ in group], query), coeffs, lengths)
+        coeffs, lengths, ok = polish_batch(rows.starts[mine], rows.goals[mine], coeffs, lengths)
         for k, (i, j) in enumerate(group):
-            warm[i] = CurvaturePath(tuple(query.start[:3]), coeffs[k], float(lengths[k])) if ok[k] else out[j].path
+            warm[i] = rows.path(i, coeffs[k], lengths[k]) if ok[k] else out[j].path
     return warm
 
 
@@ -299,40 +333,60 @@ def select(candidates: list[Candidate], weights) -> tuple[list[Candidate], int |
 def plan_fan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) -> PlanResult:
     """Plan the fan of a query already validated for this map and clearance field: the library's
     front door, planner.plan, validates and then calls this."""
+    return plan_fans([query], riskmap, field_, cost)[0]
+
+
+def plan_fans(queries: list[PlanQuery], riskmap: RiskMap, field_: ClearanceField, cost=None) -> list[PlanResult]:
+    """Plan several validated fans at once (e.g. one per entry point): one cubic solve, one
+    evaluation and, for the batched sting method, one deformation for all their candidates;
+    each fan is then selected on its own. Queries that differ in more than start, target and
+    headings are planned one by one. Every result carries the timings of the whole call."""
+    shared = {(q.method, q.optimizer, q.max_order, q.kappa_max, q.dkappa_max, q.clearance_mm) for q in queries}
+    if len(shared) > 1:
+        return [r for q in queries for r in plan_fans([q], riskmap, field_, cost)]
+    query = queries[0]
     timings = {}
     t0 = time.perf_counter()
-    kappas = query.arrival_kappas or (query.target[2],)
-    pairs = [(th, k) for k in kappas for th in query.thetas]
-    goals = np.array([[query.target[0], query.target[1], th, k] for th, k in pairs])
-    cubics = solve_cubic_batch(np.tile(query.start, (len(pairs), 1)), goals)
+    labels, starts, goals, fans = [], [], [], []
+    for f, q in enumerate(queries):
+        for k in q.arrival_kappas or (q.target[2],):
+            for th in q.thetas:
+                labels.append((th, k))
+                starts.append(q.start)
+                goals.append((q.target[0], q.target[1], th, k))
+                fans.append(f)
+    rows = _Rows(np.array(starts, float), np.array(goals, float), np.array(fans))
+    cubics = solve_cubic_batch(rows.starts, rows.goals)
     timings["cubic_fan"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    solved = [res.path for res in cubics if res.success]
-    verdicts = iter(evaluate_batch(solved, riskmap, field_, query))
+    verdicts = iter(evaluate_batch([res.path for res in cubics if res.success], riskmap, field_, query))
     candidates = []
-    for (th, k), res in zip(pairs, cubics):
+    for (th, k), res in zip(labels, cubics):
         if res.success:
-            violations, metrics = next(verdicts)
-            candidates.append(_make_candidate(th, k, res.path, "cubic", violations, metrics))
+            candidates.append(_make_candidate(th, k, res.path, "cubic", *next(verdicts)))
         else:
             candidates.append(Candidate(th, k, NO_CONVERGENCE, (), None, "cubic"))
     timings["evaluate_cubics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if query.method == "sting" and query.optimizer == "batched":
-        candidates = _deform_batched(candidates, query, riskmap, field_)
+        _deform_batched(candidates, rows, query, riskmap, field_)
     elif query.method != "cubic":
         cost = cost or obstacle_costs(riskmap, field_, query.method)
         previous = None
         for i, c in enumerate(candidates):
-            if _worth_deforming(c, query):
-                neighbour = previous if previous is not None and previous.stage != "cubic" else None
-                candidates[i] = _deform(c, query, cost, riskmap, field_, neighbour)
+            if _worth_deforming(c, queries[rows.fan[i]]):
+                same_fan = i > 0 and rows.fan[i - 1] == rows.fan[i]
+                neighbour = previous if same_fan and previous is not None and previous.stage != "cubic" else None
+                candidates[i] = _deform(c, queries[rows.fan[i]], cost, riskmap, field_, neighbour)
             previous = candidates[i] if candidates[i].status == FEASIBLE else None
     timings["obstacle_optimisation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    candidates, selected = select(candidates, query.weights)
+    results = []
+    for f, q in enumerate(queries):
+        mine, selected = select([c for c, owner in zip(candidates, rows.fan) if owner == f], q.weights)
+        results.append(PlanResult(q, mine, selected, timings))
     timings["selection"] = time.perf_counter() - t0
-    return PlanResult(query, candidates, selected, timings)
+    return results

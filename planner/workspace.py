@@ -15,7 +15,7 @@ from pathlib import Path
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
-from planner.fan import METHODS, OPTIMIZERS, PlanQuery, PlanResult, plan_fan
+from planner.fan import METHODS, OPTIMIZERS, PlanQuery, PlanResult, plan_fan, plan_fans
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
 from planner.scenario import Scenario, build_query, linspace_thetas, load_scenario
@@ -131,11 +131,14 @@ def plan(query: PlanQuery, workspace: Workspace, cost=None) -> PlanResult:
 
 def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
     """Plan several queries in one workspace (e.g. one per entry point), after validating each;
-    results in the order of `queries`."""
+    results in the order of `queries`. Their candidates are solved, evaluated and deformed
+    together (see planner.fan.plan_fans), which is much faster than one plan() each."""
     if not isinstance(workspace, Workspace):
         raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
     checked = [workspace.validate(q) for q in queries]
-    return [plan_fan(q, workspace.riskmap, workspace.field) for q in checked]
+    if not checked:
+        return []
+    return plan_fans(checked, workspace.riskmap, workspace.field)
 
 
 def _chord_fan(start, target) -> tuple[float, ...]:

@@ -30,9 +30,14 @@ def _num(v):
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenario_name: str) -> dict:
+def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenario_name: str,
+                entry_search=None) -> dict:
     """The JSON-ready plan: query, constraints, every candidate and the selected path sampled
-    at <= 0.5 mm."""
+    at <= 0.5 mm. With `entry_search` (a planner.entry.EntryResult whose selected entry's result
+    is `result`), `start` is the selected entry pose and two fields are added: `entries`, one
+    {x, y, theta, feasible, best_cost, reason} per entry (best_cost null when none of its
+    candidates is feasible, on the eq. 10 scale shared by all entries), and `selected_entry`
+    (its index, null when nothing is feasible); `timings_s` is then the whole search's."""
     q = result.query
     candidates = []
     for c in result.candidates:
@@ -49,7 +54,7 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
     if chosen is not None:
         smp = chosen.path.sample(PATH_SPACING_MM)
         path = {k: getattr(smp, k).tolist() for k in ("s", "x", "y", "theta", "kappa")}
-    return {
+    record = {
         "schema": SCHEMA,
         "scenario": scenario_name,
         "units": UNITS,
@@ -69,6 +74,13 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
         "path": path,
         "timings_s": result.timings_s,
     }
+    if entry_search is not None:
+        record["entries"] = [{"x": e.x, "y": e.y, "theta": e.theta, "feasible": e.feasible,
+                              "best_cost": _num(e.best_cost), "reason": e.reason or None}
+                             for e in entry_search.entries]
+        record["selected_entry"] = entry_search.selected
+        record["timings_s"] = dict(entry_search.timings_s)
+    return record
 
 
 @dataclass(frozen=True)

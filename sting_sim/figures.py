@@ -39,8 +39,10 @@ def draw_map(ax, riskmap, field_, window=None) -> None:
     ax.set_aspect("equal")
 
 
-def _window(result, margin=20.0):
+def _window(result, margin=20.0, entries=()):
     xs, ys = [result.query.start[0], result.query.target[0]], [result.query.start[1], result.query.target[1]]
+    xs += [e.x for e in entries]
+    ys += [e.y for e in entries]
     for c in result.candidates:
         if c.path is not None:
             smp = c.path.sample(2.0)
@@ -70,7 +72,7 @@ def draw_candidates(ax, result, bold_selected=True) -> None:
     ax.plot(*q.target[:2], marker="*", color="yellow", mec="black", ms=14)
 
 
-def _legend(ax, result):
+def _legend(ax, result, extra=()):
     present = sorted({c.status for c in result.candidates}, key=list(STATUS_COLOURS).index)
     handles = [Line2D([], [], color=STATUS_COLOURS[s], label=f"{s} ({sum(c.status == s for c in result.candidates)})")
                for s in present]
@@ -78,16 +80,36 @@ def _legend(ax, result):
         handles.append(Line2D([], [], color=SELECTED_COLOUR, lw=2.6, label="selected"))
     handles += [Line2D([], [], color="#ff66cc", ls="--", label="C-space (Avoid + D_c)"),
                 Line2D([], [], marker="o", color="white", mec="black", ls="", label="entry"),
-                Line2D([], [], marker="*", color="yellow", mec="black", ms=12, ls="", label="target")]
+                Line2D([], [], marker="*", color="yellow", mec="black", ms=12, ls="", label="target"), *extra]
     ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
 
 
-def plan_figure(result, riskmap, field_, path, title="") -> None:
-    """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max."""
+def draw_entries(ax, entries) -> list:
+    """Entry points of an entry search coloured by their best eq. 10 cost (the best drawn on
+    top, with a colour bar), infeasible ones as grey crosses; returns legend handles."""
+    bad = [e for e in entries if not e.feasible]
+    good = sorted((e for e in entries if e.feasible), key=lambda e: -e.best_cost)
+    handles = []
+    if bad:
+        ax.plot([e.x for e in bad], [e.y for e in bad], ls="", marker="x", color="0.6", ms=5, mew=1.2, zorder=4)
+        handles.append(Line2D([], [], ls="", marker="x", color="0.6", label=f"infeasible entry ({len(bad)})"))
+    if good:
+        dots = ax.scatter([e.x for e in good], [e.y for e in good], c=[e.best_cost for e in good], cmap="viridis",
+                          s=26, edgecolors="black", linewidths=0.4, zorder=5)
+        ax.figure.colorbar(dots, ax=ax, shrink=0.75, pad=0.02, label="entry's best eq. 10 cost")
+        handles.append(Line2D([], [], ls="", marker="o", color="#21918c", mec="black",
+                              label=f"feasible entry ({len(good)})"))
+    return handles
+
+
+def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
+    """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max.
+    With `entries` (planner.entry.Entry items of an entry search; `result` is the selected
+    entry's) the entry points are drawn too, coloured by their best cost."""
     fig, (ax_map, ax_k) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.1, 1]})
-    draw_map(ax_map, riskmap, field_, _window(result))
+    draw_map(ax_map, riskmap, field_, _window(result, entries=entries or ()))
     draw_candidates(ax_map, result)
-    _legend(ax_map, result)
+    _legend(ax_map, result, draw_entries(ax_map, entries) if entries else ())
     ax_map.set_title(title or "candidates and selected path")
     kmax = result.query.kappa_max
     for c in result.candidates:

@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="plan a fan of paths and select one (paper eq. 10)",
                        description="Plan curvature-polynomial paths over a fan of arrival headings, "
-                                   "avoid obstacles, check the probe's bounds and select by eq. 10. "
+                                   "avoid obstacles, check the probe's bounds and select by eq. 10; with "
+                                   "--entry-span and --entry-step, over entry points along the brain outline too. "
                                    "Exit 0 with a selected path, 3 when none is feasible, 2 on bad input.")
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
@@ -117,6 +118,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS,
                    help="obstacle method (default: the scenario's, else sting)")
     p.add_argument("--weights-figure", action="store_true", help="also write plan_weights.png (paper Fig. 6)")
+    p.add_argument("--entry-span", metavar="MM",
+                   help="entry search: candidate entries along the brain outline within +-MM of the entry "
+                        "(arc length), at its depth, heading along the inward normal; one eq. 10 selection "
+                        "over every entry's fan (needs --entry-step)")
+    p.add_argument("--entry-step", metavar="MM", help="entry search: spacing of the entries along the outline [mm]")
+    p.add_argument("--entry-headings", metavar="A:B:N",
+                   help="entry search: N headings per entry from A to B [rad] relative to the inward normal "
+                        "(default: the normal)")
     p.set_defaults(func=_cmd_plan)
 
     p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",

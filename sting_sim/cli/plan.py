@@ -1,10 +1,14 @@
 """`sting-sim plan`: plan a scenario (or a map/start/target), print the candidates, write
-plan.json and plan.png. Exit 0 with a selected path, 3 when no candidate is feasible."""
+plan.json and plan.png. Exit 0 with a selected path, 3 when no candidate is feasible. With
+--entry-span and --entry-step, the entry point is searched along the brain outline as well
+(planner.entry)."""
 
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
+from planner.entry import EntryResult, entry_poses, plan_entries
 from planner.errors import InputError
 from planner.fan import FEASIBLE, PlanQuery, PlanResult
 from planner.io import atomic_write_json
@@ -16,17 +20,20 @@ from sting_sim.cli.args import parse_floats
 NO_FEASIBLE_EXIT = 3
 
 
-def parse_theta_range(text: str) -> tuple[float, ...]:
+def parse_theta_range(text: str, what: str = "--theta-range") -> tuple[float, ...]:
     """'A:B:N' -> N headings from A to B [rad]."""
     parts = text.split(":")
     if len(parts) != 3:
-        raise InputError(f"--theta-range needs A:B:N, got {text!r}")
-    a, b = parse_floats(f"{parts[0]},{parts[1]}", 2, "--theta-range")
+        raise InputError(f"{what} needs A:B:N, got {text!r}")
+    a, b = parse_floats(f"{parts[0]},{parts[1]}", 2, what)
     try:
         n = int(parts[2])
     except ValueError:
-        raise InputError(f"--theta-range: N must be an integer, got {parts[2]!r}") from None
-    return linspace_thetas(a, b, n)
+        raise InputError(f"{what}: N must be an integer, got {parts[2]!r}") from None
+    try:
+        return linspace_thetas(a, b, n)
+    except InputError as exc:
+        raise InputError(f"{what}: {exc}") from None
 
 
 def prepare(args) -> tuple[Workspace, PlanQuery]:
@@ -80,15 +87,54 @@ def summary(result: PlanResult) -> str:
             f"max|kappa| {chosen.max_abs_kappa:.5f} /mm")
 
 
-def write_outputs(result, riskmap, field_, probe, scenario, out: Path, weights_figure: bool) -> list[Path]:
-    """plan.json, plan.png (and plan_weights.png); `scenario` is anything with a .name (a Workspace)."""
+def entry_search_requested(args) -> bool:
+    """True when --entry-span and --entry-step are given; InputError for half an entry search."""
+    span, step, headings = (getattr(args, k, None) for k in ("entry_span", "entry_step", "entry_headings"))
+    if span is None and step is None:
+        if headings is not None:
+            raise InputError("--entry-headings needs --entry-span and --entry-step")
+        return False
+    if span is None or step is None:
+        raise InputError("the entry search needs both --entry-span and --entry-step")
+    return True
+
+
+def search_entries(args, ws: Workspace, query: PlanQuery) -> EntryResult:
+    """The entry search of the command line: poses along the brain outline through the query's
+    start, each planned with the query's fan, one selection over all."""
+    t0 = time.perf_counter()
+    headings = parse_theta_range(args.entry_headings, "--entry-headings") if args.entry_headings else None
+    poses = entry_poses(ws, query.start, parse_floats(args.entry_span, 1, "--entry-span")[0],
+                        parse_floats(args.entry_step, 1, "--entry-step")[0], headings)
+    t_poses = time.perf_counter() - t0
+    found = plan_entries(ws, query, poses)
+    return replace(found, timings_s={"entry_poses": t_poses, **found.timings_s})
+
+
+def format_entry_table(found: EntryResult) -> str:
+    lines = [f"{'':2s}{'#':>3s} {'x':>7s} {'y':>7s} {'theta':>7s} {'feasible':>8s} {'best':>6s}  status",
+             f"{'':6s}{'[mm]':>7s} {'[mm]':>7s} {'[rad]':>7s}"]
+    for i, (e, r) in enumerate(zip(found.entries, found.results)):
+        mark = "*" if i == found.selected else " "
+        n = "-" if r is None else str(sum(c.status == FEASIBLE for c in r.candidates))
+        cost = "-" if e.best_cost is None else f"{e.best_cost:6.3f}"
+        status = "feasible" if e.feasible else ("invalid entry" if r is None else "no feasible candidate")
+        lines.append(f"{mark:2s}{i:3d} {e.x:7.2f} {e.y:7.2f} {e.theta:7.3f} {n:>8s} {cost:>6s}  {status}")
+    return "\n".join(lines)
+
+
+def write_outputs(result, riskmap, field_, probe, scenario, out: Path, weights_figure: bool,
+                  entry_search: EntryResult | None = None) -> list[Path]:
+    """plan.json, plan.png (and plan_weights.png); `scenario` is anything with a .name (a Workspace).
+    With `entry_search`, `result` is its selected entry's and both files show every entry."""
     from sting_sim import figures
 
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    record = plan_record(result, riskmap, probe, scenario.name)
+    record = plan_record(result, riskmap, probe, scenario.name, entry_search)
+    entries = None if entry_search is None else entry_search.entries
     figures.plan_figure(result, riskmap, field_, out / "plan.png",
-                        title=f"{scenario.name}: {result.query.method} method")
+                        title=f"{scenario.name}: {result.query.method} method", entries=entries)
     written.append(out / "plan.png")
     if weights_figure:
         figures.weights_figure(_weight_variants(result, riskmap, field_), riskmap, field_, out / "plan_weights.png")
@@ -112,19 +158,34 @@ def _weight_variants(result, riskmap, field_):
 
 def plan_and_write(args, table: bool = True) -> PlanResult:
     """Plan from the command line, print the table (or just the summary) and write the outputs."""
+    return _plan_and_write(args, table)[0]
+
+
+def _plan_and_write(args, table: bool) -> tuple[PlanResult, str]:
+    """(the selected fan's result, why nothing is feasible) after printing and writing."""
     ws, query = prepare(args)
-    result = plan(query, ws)
+    found = search_entries(args, ws, query) if entry_search_requested(args) else None
+    result = plan(query, ws) if found is None else found.result
     if table:
-        print(format_table(result))
+        print(format_table(result) if found is None else format_entry_table(found))
+    if found is not None:
+        n_ok = sum(e.feasible for e in found.entries)
+        where = "none selected" if found.selected is None else f"selected entry #{found.selected}"
+        print(f"{len(found.entries)} entries: {n_ok} with a feasible candidate; {where}")
     print(summary(result))
-    for path in write_outputs(result, ws.riskmap, ws.field, ws.probe, ws, Path(args.out), args.weights_figure):
+    t0 = time.perf_counter()
+    for path in write_outputs(result, ws.riskmap, ws.field, ws.probe, ws, Path(args.out), args.weights_figure,
+                              found):
         print(f"wrote {path}")
-    return result
+    if found is not None:
+        t = {**found.timings_s, "outputs": time.perf_counter() - t0}
+        print("entry search times [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))
+    return result, (result.failure_summary() if found is None else found.failure_summary())
 
 
 def run(args) -> int:
-    result = plan_and_write(args)
+    result, failure = _plan_and_write(args, table=True)
     if result.selected is None:
-        print(f"sting-sim: {result.failure_summary()}", file=sys.stderr)
+        print(f"sting-sim: {failure}", file=sys.stderr)
         return NO_FEASIBLE_EXIT
     return 0

@@ -29,9 +29,12 @@ from planner.errors import InputError
 from planner.fan import FEASIBLE, PlanQuery, PlanResult, select
 from planner.workspace import Workspace, plan_many
 
-OUTLINE_SMOOTHING_MM = 3.0  # Gaussian sigma along the contour
+# Gaussian sigma along the contour: on a digitised disk of radius 60 px the pixel staircase leaves
+# normals within 0.8 degrees at 5 mm (1.6 at 3 mm); a burr hole is itself ~10-14 mm across.
+OUTLINE_SMOOTHING_MM = 5.0
 OUTLINE_CLOSING_MM = 8.0  # Avoid slits narrower than twice this (the fissure, sulci) are bridged
-OUTLINE_SPACING_MM = 0.05  # arc-length resampling of the smoothed outline
+OUTLINE_SPACING_MM = 0.05
+EDGE_BLUR_PX = 1.5  # the mask's blur whose 0.5 level is the sub-pixel edge  # arc-length resampling of the smoothed outline
 MAX_ENTRY_CANDIDATES = 200_000  # entry poses x arrival headings x arrival curvatures, in all
 MAX_HEADING_OFFSET = math.pi / 2  # rad from the inward normal; beyond it a heading points outwards
 

@@ -8,12 +8,17 @@ query's fan, one path selected over all of them (paper eq. 10). World frame of `
     found = plan_entries(ws, query, poses)   # found.result: the selected entry's PlanResult
 
 The brain outline is the OUTER boundary of the connected component of non-Avoid pixels that
-contains the entry (holes such as the ventricles are ignored): the component's contour through
-its boundary pixel centres, smoothed along itself (periodic Gaussian, OUTLINE_SMOOTHING_MM) so
-that its normals are stable, and resampled by arc length. Arc length 0 is the outline point
-nearest the entry; the entry's distance to it is its depth. Candidate entries lie every step
-along the outline within +-span, moved inward along the outline's inward normal by that depth,
-so that the scenario's entry is itself the candidate at arc length 0.
+contains the entry (holes such as the ventricles are ignored): the component, morphologically
+closed with a disk of OUTLINE_CLOSING_MM so that narrow Avoid slits reaching in from outside are
+bridged (on the MNI slice the interhemispheric fissure, 4-12 mm wide and 45 mm deep, whose wall
+is otherwise the nearest outline to the default entry and would head it sideways), then its
+contour through boundary pixel centres, smoothed along itself (periodic Gaussian,
+OUTLINE_SMOOTHING_MM) so that its normals are stable, and resampled by arc length (increasing
+counter-clockwise). Arc length 0 is the outline point nearest the entry; the entry's distance to
+it is its depth. Candidate entries lie every step along the outline within +-span, moved inward
+along the outline's inward normal by that depth, so that the scenario's entry is itself the
+candidate at arc length 0. Candidates that land in or near Avoid (under a bridged slit) are
+infeasible entries.
 """
 
 import math
@@ -33,8 +38,7 @@ from planner.workspace import Workspace, plan_many
 # normals within 0.8 degrees at 5 mm (1.6 at 3 mm); a burr hole is itself ~10-14 mm across.
 OUTLINE_SMOOTHING_MM = 5.0
 OUTLINE_CLOSING_MM = 8.0  # Avoid slits narrower than twice this (the fissure, sulci) are bridged
-OUTLINE_SPACING_MM = 0.05
-EDGE_BLUR_PX = 1.5  # the mask's blur whose 0.5 level is the sub-pixel edge  # arc-length resampling of the smoothed outline
+OUTLINE_SPACING_MM = 0.05  # arc-length resampling of the smoothed outline
 MAX_ENTRY_CANDIDATES = 200_000  # entry poses x arrival headings x arrival curvatures, in all
 MAX_HEADING_OFFSET = math.pi / 2  # rad from the inward normal; beyond it a heading points outwards
 

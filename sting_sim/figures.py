@@ -96,7 +96,8 @@ def draw_entries(ax, entries) -> list:
     if good:
         dots = ax.scatter([e.x for e in good], [e.y for e in good], c=[e.best_cost for e in good], cmap="viridis",
                           s=26, edgecolors="black", linewidths=0.4, zorder=5)
-        ax.figure.colorbar(dots, ax=ax, shrink=0.75, pad=0.02, label="entry's best eq. 10 cost")
+        ax.figure.colorbar(dots, ax=ax, orientation="horizontal", shrink=0.7, pad=0.1, aspect=40,
+                           label="entry's best eq. 10 cost (one scale over all entries)")
         handles.append(Line2D([], [], ls="", marker="o", color="#21918c", mec="black",
                               label=f"feasible entry ({len(good)})"))
     return handles

@@ -215,9 +215,9 @@ def plan_entries(ws: Workspace, query: PlanQuery, poses) -> EntryResult:
     Selection: one eq. 10 over every feasible candidate of every entry (planner.fan.select on the
     concatenated candidates). Eq. 10 divides length, clearance and risk by their maxima over the
     set it ranks, so costs are comparable only within one set: a per-entry selection would rank
-    each entry's paths against its own fan (an entry with a single feasible, long and risky path
-    scores as well as one with many good ones) and its costs could not be compared across
-    entries. Ranking all candidates together makes the chosen path the eq. 10 best of the whole
+    each entry's paths only against its own fan, and its costs would mean different things at
+    different entries (an entry with a single feasible path always scores alpha + gamma, however
+    long or risky that path is). Ranking all candidates together makes the chosen path the eq. 10 best of the whole
     search, as if all entries' candidates were one fan; each entry's best_cost is then its lowest
     cost on that common scale, and the selected path's cost is the minimum over all entries.
 
@@ -225,7 +225,10 @@ def plan_entries(ws: Workspace, query: PlanQuery, poses) -> EntryResult:
     InputError for a bad query, no pose, or more than MAX_ENTRY_CANDIDATES candidates in all."""
     t0 = time.perf_counter()
     query = ws.validate(query)
-    poses = [tuple(float(v) for v in p) for p in poses]
+    try:
+        poses = [tuple(float(v) for v in p) for p in poses]
+    except (TypeError, ValueError):
+        poses = []
     if not poses or any(len(p) != 3 or not all(math.isfinite(v) for v in p) for p in poses):
         raise InputError("entry search needs at least one entry pose of three finite numbers (x, y, theta)")
     fan_size = len(query.thetas) * len(query.arrival_kappas or (0,))
@@ -258,9 +261,8 @@ def plan_entries(ws: Workspace, query: PlanQuery, poses) -> EntryResult:
     for i in order:
         n = len(planned[i].candidates)
         cands = costed[k : k + n]
-        costs = [c.cost for c in cands if c.status == FEASIBLE]
-        local = None if not costs else min((j for j, c in enumerate(cands) if c.status == FEASIBLE),
-                                           key=lambda j: cands[j].cost)
+        feasible = [j for j, c in enumerate(cands) if c.status == FEASIBLE]
+        local = min(feasible, key=lambda j: cands[j].cost) if feasible else None  # first on ties, as select
         results[i] = replace(planned[i], candidates=cands, selected=local)
         k += n
     for i, (x, y, theta) in enumerate(poses):

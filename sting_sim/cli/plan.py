@@ -172,7 +172,8 @@ def _plan_and_write(args, table: bool) -> tuple[PlanResult, str]:
         n_ok = sum(e.feasible for e in found.entries)
         where = "none selected" if found.selected is None else f"selected entry #{found.selected}"
         print(f"{len(found.entries)} entries: {n_ok} with a feasible candidate; {where}")
-    print(summary(result))
+    if found is None or found.selected is not None:
+        print(summary(result))
     t0 = time.perf_counter()
     for path in write_outputs(result, ws.riskmap, ws.field, ws.probe, ws, Path(args.out), args.weights_figure,
                               found):

@@ -11,7 +11,7 @@ import pytest
 from planner.bundled import DEFAULT_PROBE
 from planner.entry import MAX_ENTRY_CANDIDATES, brain_outline, entry_poses, plan_entries
 from planner.errors import InputError
-from planner.planfile import read_plan
+from planner.planfile import plan_record, read_plan
 from planner.probe import load_probe
 from planner.riskmap import AVOID, RiskMap
 from planner.workspace import Workspace
@@ -93,6 +93,10 @@ def test_one_selection_over_every_entry_and_invalid_entries_reported_not_raised(
     best = found.result.selected_candidate.cost
     assert best == min(feasible_costs) == min(e.best_cost for e in found.entries if e.feasible)
     assert found.result.query.start[:3] == poses[found.selected]
+    record = plan_record(found.result, disk.riskmap, disk.probe, "disk", found)
+    assert [record["start"][k] for k in ("x", "y", "theta")] == list(poses[found.selected])
+    assert len(record["entries"]) == 7 and record["selected_entry"] == found.selected
+    assert "entries" not in plan_record(found.result, disk.riskmap, disk.probe, "disk")  # sting-plan/1 as before
 
 
 def test_entries_outside_every_brain_outline_are_refused(disk):

@@ -92,7 +92,7 @@ def end_state_and_jacobian(start, coeffs, length):
     return end, J
 
 
-_GL8_T, _GL8_W = np.polynomial.legendre.leggauss(8)
+_GL_NODES = {n: np.polynomial.legendre.leggauss(n) for n in (2, 8)}
 
 
 def polyval_rows(coeffs, s):
@@ -105,22 +105,25 @@ def polyval_rows(coeffs, s):
     return out
 
 
-def sample_batch(start, coeffs, length, ds: float):
+def sample_batch(start, coeffs, length, ds: float, nodes: int = 8):
     """Samples of B paths at spacing at most `ds` [mm] each: path b has n_b = ceil(S_b / ds)
     equal intervals; rows are padded to the longest by repeating the end point (zero-length
     intervals), so a row's values do not depend on the rest of the batch.
 
     start (B, 3) poses, coeffs (B, n+1), length (B,). Returns s, x, y, theta, each (B, N+1),
-    with x, y integrated per interval by 8-point Gauss-Legendre (as exact as the end state)."""
+    with x, y integrated per interval by `nodes`-point Gauss-Legendre: 8 makes them as exact as
+    the end state; 2 errs by ~h^5 kappa^4 / 4320 per interval of h mm (1e-15 mm at 0.25 mm), which
+    is plenty for sampling a clearance field."""
     n = np.maximum(1, np.ceil(length / ds)).astype(int)
     j = np.arange(n.max() + 1)
     s = length[:, None] * np.minimum(j[None, :] / n[:, None], 1.0)
     h = np.diff(s, axis=1)
-    nodes = s[:, :-1, None] + h[..., None] * (_GL8_T + 1) / 2
+    t, w = _GL_NODES[nodes]
+    at = s[:, :-1, None] + h[..., None] * (t + 1) / 2
     th_poly = theta_coeffs(start[:, 2], coeffs)
-    th = polyval_rows(th_poly, nodes)
-    dx = (np.cos(th) @ _GL8_W) * h / 2
-    dy = (np.sin(th) @ _GL8_W) * h / 2
+    th = polyval_rows(th_poly, at)
+    dx = (np.cos(th) @ w) * h / 2
+    dy = (np.sin(th) @ w) * h / 2
     zero = np.zeros((len(length), 1))
     x = start[:, :1] + np.concatenate([zero, np.cumsum(dx, axis=1)], axis=1)
     y = start[:, 1:2] + np.concatenate([zero, np.cumsum(dy, axis=1)], axis=1)

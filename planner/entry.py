@@ -248,9 +248,8 @@ def plan_entries(ws: Workspace, query: PlanQuery, poses) -> EntryResult:
     t0 = time.perf_counter()
     planned = dict(zip(queries, plan_many(list(queries.values()), ws)))
     timings["plan_many"] = time.perf_counter() - t0
-    for r in planned.values():
-        for key, v in r.timings_s.items():
-            timings[f"fans_{key}"] = timings.get(f"fans_{key}", 0.0) + v
+    for r in list(planned.values())[:1]:  # plan_many plans all fans together: one set of stage times
+        timings.update({f"fans_{key}": v for key, v in r.timings_s.items()})
 
     t0 = time.perf_counter()
     order = list(planned)

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from planner import Workspace, plan
-from planner.fan import METHODS
+from planner.names import METHODS
 
 SCENARIOS = ("default", "left", "paper")
 

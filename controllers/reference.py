@@ -8,7 +8,6 @@ so that a path that passes near itself cannot make the projection jump.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner.curvature_path import CurvaturePath, polyder, polyval
 from planner.spiral import wrap_angle
@@ -75,6 +74,8 @@ class PathReference:
         as lines, so a tip a little past the end is scored by its lateral offset only, not by
         how far it has gone on."""
         if self._tree is None:
+            from scipy.spatial import cKDTree  # scoring only: the command line need not import it
+
             self._tree = cKDTree(np.column_stack([self.x, self.y]))
         x, y = np.asarray(x, float), np.asarray(y, float)
         best, i = self._tree.query(np.column_stack([x, y]))

@@ -8,20 +8,33 @@ the world frame described in `planner.frame`. The front door:
     result = plan(ws.query(start=..., target=..., thetas=...), ws)
 """
 
-from planner.cspace import ClearanceField, build_clearance_field
-from planner.curvature_path import CurvaturePath, PathSamples
-from planner.errors import InputError
-from planner.fan import Candidate, PlanQuery, PlanResult
-from planner.frame import Grid
-from planner.probe import ProbeModel, load_probe
-from planner.riskmap import LEVEL_NAMES, LEVELS, RiskMap, load_riskmap
-from planner.scenario import load_scenario
-from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
-from planner.workspace import Workspace, plan
+import importlib
 
-__all__ = [
-    "Candidate", "ClearanceField", "CurvaturePath", "Grid", "InputError", "LEVELS", "LEVEL_NAMES",
-    "PathSamples", "PlanQuery", "PlanResult", "ProbeModel", "RiskMap", "SpiralResult", "Workspace",
-    "build_clearance_field", "load_probe", "load_riskmap", "load_scenario", "plan", "solve_cubic",
-    "solve_cubic_batch",
-]
+# Names are imported on first use (PEP 562), so that `import planner.errors` or a command that
+# needs only part of the library does not load OpenCV, scipy.optimize and the rest.
+_EXPORTS = {
+    "ClearanceField": "planner.cspace", "build_clearance_field": "planner.cspace",
+    "CurvaturePath": "planner.curvature_path", "PathSamples": "planner.curvature_path",
+    "InputError": "planner.errors",
+    "Candidate": "planner.fan", "PlanQuery": "planner.fan", "PlanResult": "planner.fan",
+    "Grid": "planner.frame",
+    "ProbeModel": "planner.probe", "load_probe": "planner.probe",
+    "LEVELS": "planner.riskmap", "LEVEL_NAMES": "planner.riskmap", "RiskMap": "planner.riskmap",
+    "load_riskmap": "planner.riskmap",
+    "load_scenario": "planner.scenario",
+    "SpiralResult": "planner.spiral", "solve_cubic": "planner.spiral", "solve_cubic_batch": "planner.spiral",
+    "Workspace": "planner.workspace", "plan": "planner.workspace", "plan_many": "planner.workspace",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'planner' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

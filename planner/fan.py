@@ -19,20 +19,14 @@ from planner.batch_optimize import BatchProblem, optimize_batch, polish_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, sample_batch
+from planner.names import (COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE, METHODS, NO_CONVERGENCE,  # noqa: F401
+                           OPTIMIZERS, STATUSES, VIOLATIONS)
 from planner.optimize import Goal, optimize_path, retarget
 from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
 
-METHODS = ("sting", "paper", "thompson", "cubic")
-# How the sting method's candidates are deformed: all at once by Gauss-Newton (planner.batch_optimize),
-# or one SLSQP run each (planner.optimize), the reference. paper and thompson always use SLSQP:
-# their costs are not sums of squares.
-OPTIMIZERS = ("batched", "slsqp")
 NEIGHBOUR_SWEEPS = 3  # rounds of re-aiming rescued neighbours at the candidates still infeasible
 FINISH_MERIT = 0.5  # Gauss-Newton results this close (merit relative to its start) are finished by SLSQP
-FEASIBLE, NO_CONVERGENCE = "feasible", "no_convergence"
-CURVATURE, CURVATURE_RATE, COLLISION = VIOLATIONS = ("curvature", "curvature_rate", "collision")  # precedence
-STATUSES = (FEASIBLE, *VIOLATIONS, NO_CONVERGENCE)  # a candidate's status is one of these
 CLEARANCE_SPACING_MM = 0.25
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
 # on the bundled scenarios, at kappa_max 0.01 and 0.0065, no cubic beyond 1.13x was ever made

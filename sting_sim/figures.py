@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from planner.fan import FEASIBLE, STATUSES  # noqa: E402
+from planner.names import FEASIBLE, STATUSES  # noqa: E402
 from planner.io import atomic_write_bytes  # noqa: E402
 
 STATUS_COLOURS = dict(zip(STATUSES, ["#2ca02c", "#ff7f0e", "#e6c300", "#d62728", "#7f7f7f"]))

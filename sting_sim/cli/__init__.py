@@ -8,7 +8,7 @@ from pathlib import Path
 
 from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
-from planner.fan import METHODS, OPTIMIZERS
+from planner.names import METHODS, OPTIMIZERS
 from sting_sim.cli.args import parse_floats
 
 

@@ -15,7 +15,6 @@ exactly and the clearance by dense sampling.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from planner.curvature_path import CurvaturePath, end_state_and_jacobian, polyder, polyval, theta_coeffs
 from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD, wrap_angle
@@ -152,6 +151,8 @@ def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrai
 
         constraints.append({"type": "ineq", "fun": lambda z: curvature_bounds(z)[0],
                             "jac": lambda z: curvature_bounds(z)[1]})
+    from scipy.optimize import minimize  # only the SLSQP path needs it: a plan by Gauss-Newton does not load it
+
     bounds = [(None, None)] * order + [(0.3, 20.0)]  # S between 0.3 and 20 chords
     with np.errstate(all="ignore"):
         sol = minimize(objective, z0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints,

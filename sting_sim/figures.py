@@ -1,25 +1,34 @@
-"""Figures (matplotlib, Agg): plan.png, the weights comparison, tracking.png. Saved atomically."""
+"""Figures (matplotlib's Agg canvas, without pyplot): plan.png, the weights comparison,
+tracking.png, montecarlo.png. Saved atomically, each drawn once (a fixed layout, no "tight"
+bounding box, which draws the figure twice)."""
 
 import io
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-
-from planner.names import FEASIBLE, STATUSES  # noqa: E402
-from planner.io import atomic_write_bytes  # noqa: E402
+from planner.io import atomic_write_bytes
+from planner.names import FEASIBLE, STATUSES
 
 STATUS_COLOURS = dict(zip(STATUSES, ["#2ca02c", "#ff7f0e", "#e6c300", "#d62728", "#7f7f7f"]))
 SELECTED_COLOUR = "#00e5ff"
 
 
+def new_figure(rows: int, cols: int, figsize, margins: dict | None = None, **subplot_kw):
+    """A figure on an Agg canvas and its axes: fixed `margins` (matplotlib's subplots_adjust
+    fractions), or matplotlib's constrained layout, which measures every label (0.1 s more)."""
+    fig = Figure(figsize=figsize, layout=None if margins else "constrained")
+    FigureCanvasAgg(fig)
+    if margins:
+        fig.subplots_adjust(**margins)
+    return fig, fig.subplots(rows, cols, **subplot_kw)
+
+
 def save_figure(fig, path) -> None:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": 1})  # level 6 triples the save time
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -107,7 +116,8 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
     """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max.
     With `entries` (planner.entry.Entry items of an entry search; `result` is the selected
     entry's) the entry points are drawn too, coloured by their best cost."""
-    fig, (ax_map, ax_k) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.1, 1]})
+    fig, (ax_map, ax_k) = new_figure(1, 2, (13, 6), dict(left=0.06, right=0.98, bottom=0.09, top=0.94, wspace=0.15),
+                                     gridspec_kw={"width_ratios": [1.1, 1]})
     draw_map(ax_map, riskmap, field_, _window(result, entries=entries or ()))
     draw_candidates(ax_map, result)
     _legend(ax_map, result, draw_entries(ax_map, entries) if entries else ())
@@ -134,7 +144,7 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
 
 def weights_figure(results, riskmap, field_, path) -> None:
     """The paper's Fig. 6: the selected path under three weightings, side by side."""
-    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 5.4))
+    fig, axes = new_figure(1, len(results), (5.2 * len(results), 5.4))
     for ax, (label, result) in zip(np.atleast_1d(axes), results):
         draw_map(ax, riskmap, field_, _window(result))
         draw_candidates(ax, result)
@@ -150,7 +160,7 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     limit, along the insertion depth v t [mm]."""
     depth = log.t * speed
     lateral = reference.lateral_errors(log.x, log.y)
-    fig, (ax_e, ax_k, ax_r) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
+    fig, (ax_e, ax_k, ax_r) = new_figure(3, 1, (9, 8.5), sharex=True)
     ax_e.plot(depth, lateral, color="#1f77b4")
     ax_e.axhline(probe.control_error_mm, color="#d62728", ls="--", lw=1, label="control-error budget")
     ax_e.set_ylabel("lateral error [mm]")
@@ -183,7 +193,7 @@ def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
     intervals."""
     names = list(per_controller)
     colours = dict(zip(names, ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"]))
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), layout="constrained")
+    fig, axes = new_figure(2, 2, (12, 8.5))
     panels = [("final_position_error_mm", "final position error [mm]", budget_mm),
               ("max_tracking_error_mm", "max tracking error [mm]", None),
               ("min_clearance_mm", "minimum clearance [mm]", None)]

@@ -30,7 +30,8 @@ from planner.curvature_path import end_state_and_jacobian, polyval_rows, theta_c
 from planner.optimize import BOUND_MARGIN
 from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD, wrap_angle
 
-_GL3_T, _GL3_W = np.polynomial.legendre.leggauss(3)
+NODES = 2  # Gauss-Legendre nodes per interval for the positions: ~1e-12 mm at 1 mm intervals
+_GL_T, _GL_W = np.polynomial.legendre.leggauss(NODES)
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
 MAX_ITER = 30
@@ -174,8 +175,8 @@ class _Residuals:
         self.omega = np.full(n_intervals + 1, self.h_u)
         self.omega[[0, -1]] /= 2
         self.cost0 = np.ones(len(problem.starts))
-        self.node_u = (self.u[:-1, None] + self.h_u * (_GL3_T + 1) / 2).ravel()  # 3 nodes per interval
-        self.node_w = np.tile(self.h_u / 2 * _GL3_W, n_intervals)
+        self.node_u = (self.u[:-1, None] + self.h_u * (_GL_T + 1) / 2).ravel()  # NODES per interval
+        self.node_w = np.tile(self.h_u / 2 * _GL_W, n_intervals)
         n = scale.to_p.shape[1] - 1
         self.inv_k1 = 1.0 / np.arange(2, n + 2)  # 1 / (k + 1) for k = 1 .. n
         self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
@@ -236,11 +237,11 @@ class _Residuals:
         e = np.exp(1j * polyval_rows(th_poly, s_nodes)) * (S[:, None] * self.node_w)  # exp(i theta) ds
         zero = np.zeros((B, 1), complex)
         xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
-            [zero, np.cumsum(e.reshape(B, -1, 3).sum(axis=2), axis=1)], axis=1)
+            [zero, np.cumsum(e.reshape(B, -1, NODES).sum(axis=2), axis=1)], axis=1)
         # d theta / d c_k = s^(k+1) / (k+1) at the nodes; point j integrates the nodes before it
         powers = np.cumprod(np.broadcast_to(s_nodes[..., None], s_nodes.shape + (n1,)), axis=2)  # s^1 .. s^(n+1)
         eP = (e[..., None] * powers[..., 1:]) * self.inv_k1  # exp(i theta) ds s^(k+1) / (k+1), (B, 3M, n)
-        dxy_dc = 1j * np.cumsum(eP.reshape(B, -1, 3, n1 - 1).sum(axis=2), axis=1)
+        dxy_dc = 1j * np.cumsum(eP.reshape(B, -1, NODES, n1 - 1).sum(axis=2), axis=1)
         dxy_dc = np.concatenate([np.zeros((B, 1, n1 - 1), complex), dxy_dc], axis=1)
         dxy_dS = u * np.exp(1j * polyval_rows(th_poly, S[:, None] * u))  # d s_j / d S = u_j: along the path
         sd, gx, gy = self.p.field.grid.bilinear_with_gradient(self.p.field.signed_mm, xy.real, xy.imag)

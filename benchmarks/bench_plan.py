@@ -1,21 +1,29 @@
-"""Full plan of the default scenario: median wall time and its split by stage; feasible candidates
-per method on the bundled scenarios; and OMPL's Dubins RRT* on the same map and clearance, in the
-same process. Prints tables; not a test.
+"""Planner speed and reach, all in one process: the default plan by the batched optimizer and by
+the SLSQP reference (median wall time, split by stage, ratio); feasible candidates per method and
+optimizer on the bundled scenarios; >= 100 randomized cortical-entry to deep-target queries on
+MNI slices (benchmarks/random_queries.py, needs the atlas extra); the 61 x 61 entry search of the
+default; the `sting-sim plan` command from the shell; and OMPL's Dubins RRT* on the same map and
+clearance. Prints tables; not a test.
 
     pip install ompl        # optional, for the external baseline (its nanobind build prints
                             # reference-leak warnings at exit; they are OMPL's, not ours)
-    python benchmarks/bench_plan.py [--repeats N]
+    python benchmarks/bench_plan.py [--repeats N] [--queries N] [--skip-queries]
 """
 
 import argparse
 import dataclasses
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from planner import Workspace, plan
-from planner.names import METHODS
+from planner.entry import entry_poses, plan_entries
+from planner.names import METHODS, OPTIMIZERS
 
 SCENARIOS = ("default", "left", "paper")
 
@@ -33,16 +41,81 @@ def stage_times(ws, query, repeats):
     return statistics.median(totals), {k: statistics.median(v) for k, v in stages.items()}, result
 
 
+def feasible(result) -> int:
+    return sum(c.status == "feasible" for c in result.candidates)
+
+
 def method_table():
-    print(f"{'scenario':10s} " + " ".join(f"{m:>10s}" for m in METHODS) + "   (feasible of candidates)")
-    for name in SCENARIOS:
+    labels = ["sting/batched", "sting/slsqp", *METHODS[1:]]
+    print(f"{'scenario':16s} " + " ".join(f"{m:>14s}" for m in labels) + "   (feasible of candidates)")
+    for name, kappa_max in [(n, None) for n in SCENARIOS] + [("default", 0.01), ("left", 0.01)]:
         ws = Workspace.from_scenario(name)
-        query = ws.query()
+        query = ws.query(kappa_max=kappa_max)
         counts = []
-        for method in METHODS:
-            result = plan(dataclasses.replace(query, method=method), ws)
-            counts.append(f"{sum(c.status == 'feasible' for c in result.candidates)}/{len(result.candidates)}")
-        print(f"{name:10s} " + " ".join(f"{c:>10s}" for c in counts))
+        for label in labels:
+            method, _, optimizer = label.partition("/")
+            result = plan(dataclasses.replace(query, method=method, optimizer=optimizer or "batched"), ws)
+            counts.append(f"{feasible(result)}/{len(result.candidates)}")
+        tag = name if kappa_max is None else f"{name} @ {kappa_max:g}"
+        print(f"{tag:16s} " + " ".join(f"{c:>14s}" for c in counts))
+
+
+def optimizer_times(ws, query, repeats):
+    """Median plan time of each optimizer, alternated so that load affects both alike."""
+    times = {o: [] for o in OPTIMIZERS}
+    for _ in range(repeats):
+        for o in OPTIMIZERS:
+            t0 = time.perf_counter()
+            plan(dataclasses.replace(query, optimizer=o), ws)
+            times[o].append(time.perf_counter() - t0)
+    return {o: statistics.median(t) for o, t in times.items()}
+
+
+def random_query_table(count):
+    """Solved queries (a path selected) and time per optimizer on the randomized set."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from random_queries import SLICES_MNI_Y, random_queries, slice_workspaces
+
+    workspaces = slice_workspaces()
+    queries = random_queries(workspaces, count, seed=1)
+    print(f"{count} randomized queries on MNI slices y = {', '.join(f'{y:g}' for y in SLICES_MNI_Y)} mm "
+          f"(31 arrival headings each, kappa_max {queries[0][1].kappa_max:g} /mm):")
+    solved = {}
+    for o in OPTIMIZERS:
+        t0 = time.perf_counter()
+        solved[o] = [plan(dataclasses.replace(q, optimizer=o), workspaces[k]).selected is not None for k, q in queries]
+        elapsed = time.perf_counter() - t0
+        print(f"  {o:8s} solved {sum(solved[o]):4d} of {count}, {elapsed:6.1f} s in all, "
+              f"{elapsed / count * 1e3:6.0f} ms per query")
+    only = [sum(a and not b for a, b in zip(solved[x], solved[y])) for x, y in (OPTIMIZERS, OPTIMIZERS[::-1])]
+    print(f"  solved only by {OPTIMIZERS[0]}: {only[0]}, only by {OPTIMIZERS[1]}: {only[1]}")
+
+
+def entry_search_time(ws, query, repeats):
+    poses = entry_poses(ws, query.start, 30.0, 1.0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        found = plan_entries(ws, query, poses)
+        times.append(time.perf_counter() - t0)
+    n = sum(e.feasible for e in found.entries)
+    print(f"entry search, default, span 30 mm step 1 mm: {len(poses)} entries x {len(query.thetas)} headings, "
+          f"median {statistics.median(times):.2f} s (goal <= 3 s); {n} entries with a feasible path")
+    for k, v in found.timings_s.items():
+        print(f"  {k:40s} {v * 1e3:8.1f} ms")
+
+
+def command_wall_time(repeats):
+    """`sting-sim plan --scenario default` from a fresh process, plan.png included."""
+    times = []
+    with tempfile.TemporaryDirectory() as out:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", "default", "--out", out],
+                           check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+    print(f"`sting-sim plan --scenario default` from the shell, with plan.png: median "
+          f"{statistics.median(times):.2f} s over {repeats} (goal <= 1.0 s)")
 
 
 def ompl_baseline(riskmap, query, field_, theta_T, seconds=1.0):
@@ -102,19 +175,31 @@ def ompl_baseline(riskmap, query, field_, theta_T, seconds=1.0):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--queries", type=int, default=100)
+    parser.add_argument("--skip-queries", action="store_true", help="no randomized set (needs nilearn)")
     args = parser.parse_args()
     ws = Workspace.from_scenario(SCENARIOS[0])
     query = ws.query()
     total, stages, result = stage_times(ws, query, args.repeats)
-    print(f"default.toml, {len(query.thetas)} headings, method {query.method}: median {total * 1e3:.0f} ms "
-          f"over {args.repeats} runs (goal <= 100 ms, {total / 0.1:.1f}x the goal)")
+    print(f"default.toml, {len(query.thetas)} headings, method {query.method}, optimizer {query.optimizer}: "
+          f"median {total * 1e3:.0f} ms over {args.repeats} runs (goal <= 50 ms, {total / 0.05:.1f}x the goal)")
     for name, t in stages.items():
         print(f"  {name:40s} {t * 1e3:8.1f} ms")
+    med = optimizer_times(ws, query, args.repeats)
+    print(f"  same process, alternated: batched {med['batched'] * 1e3:.0f} ms, slsqp {med['slsqp'] * 1e3:.0f} ms, "
+          f"ratio {med['slsqp'] / med['batched']:.1f}x (goal >= 10x)")
     chosen = result.selected_candidate
     print(f"  selected: order {chosen.order}, length {chosen.length:.1f} mm, clearance {chosen.min_clearance_mm:.2f} mm, "
           f"curvature continuous (polynomial), max|kappa| {chosen.max_abs_kappa:.4f} /mm")
     print()
     method_table()
+    print()
+    if not args.skip_queries:
+        random_query_table(args.queries)
+        print()
+    entry_search_time(ws, query, max(1, args.repeats // 2))
+    print()
+    command_wall_time(args.repeats)
     print()
     ompl_baseline(ws.riskmap, query, ws.field, chosen.theta_T)
 

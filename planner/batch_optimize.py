@@ -43,7 +43,7 @@ DONE_SHORT_FRACTION = 0.5
 DONE_HINGE_EXCESS = 0.004
 CHECK_POINTS = np.linspace(0.0, 1.0, 41)
 S_BOUNDS = (0.3, 20.0)  # S between 0.3 and 20 chords
-PROJECTION_STEPS = 2
+PROJECTION_STEPS = 1
 STALL_WINDOW, STALL_GAIN = 6, 0.05  # a row whose merit fell less than 5 % in 6 iterations stops
 
 

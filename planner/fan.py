@@ -25,7 +25,7 @@ from planner.optimize import Goal, optimize_path, retarget
 from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
 
-NEIGHBOUR_SWEEPS = 3  # rounds of re-aiming rescued neighbours at the candidates still infeasible
+NEIGHBOUR_SWEEPS = 1  # rounds of re-aiming rescued neighbours at the candidates still infeasible
 FINISH_MERIT = 0.5  # Gauss-Newton results this close (merit relative to its start) are finished by SLSQP
 CLEARANCE_SPACING_MM = 0.25
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:

@@ -145,15 +145,75 @@ class CurvaturePath:
 
     def curvature_bounds(self) -> tuple[float, float]:
         """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""
-        return (_max_abs_on(self.coeffs, self.length), _max_abs_on(polyder(self.coeffs), self.length))
+        max_k, max_dk = curvature_bounds_batch(np.asarray(self.coeffs, float)[None], np.array([self.length], float))
+        return float(max_k[0]), float(max_dk[0])
 
 
-def _max_abs_on(poly: np.ndarray, length: float) -> float:
-    """max |p(s)| for s in [0, length]: at an end or at a real root of p' inside."""
-    candidates = [0.0, length]
-    deriv = polyder(poly)
-    if np.any(deriv != 0):
-        roots = np.polynomial.polynomial.polyroots(np.trim_zeros(deriv, "b"))
-        real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
-        candidates.extend(real[(real > 0) & (real < length)])
-    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
+def curvature_bounds_batch(coeffs, lengths):
+    """Exact (max |kappa| (B,), max |dkappa/ds| (B,)) on [0, S] for B paths at once.
+
+    coeffs: (B, n+1) power basis of kappa(s) [1/mm^(i+1)]; lengths: (B,) S [mm]. Each maximum is
+    taken over the ends and the critical points inside, in closed form up to a quadratic
+    derivative (the cubic's kappa' and kappa''), else batched companion-matrix eigenvalues.
+    """
+    coeffs = np.asarray(coeffs, float)
+    lengths = np.asarray(lengths, float)
+    dkappa = coeffs[:, 1:] * np.arange(1, coeffs.shape[1]) if coeffs.shape[1] > 1 else np.zeros_like(coeffs)
+    return max_abs_on_batch(coeffs, lengths), max_abs_on_batch(dkappa, lengths)
+
+
+def max_abs_on_batch(poly, lengths):
+    """max |p(s)| for s in [0, S], row by row: poly (B, m+1) power basis, lengths (B,) S.
+
+    p is evaluated at s = 0, s = S and s = S clip(Re u_j, 0, 1) for every root u_j of
+    d/du p(S u). Every candidate lies in [0, S], so the result never exceeds the true maximum
+    (beyond the rounding of evaluating p); every real critical point is among them, so it is
+    the maximum, with no tolerance on which roots count as real. Roots are found for p(S u),
+    u in [0, 1], whose coefficients p_k S^k share one scale however long the path.
+    """
+    B, m1 = poly.shape
+    k = np.arange(1, m1)
+    dp_du = poly[:, 1:] * lengths[:, None] ** k * k  # d/du p(S u), power basis in u
+    scale = np.abs(dp_du).max(axis=1, initial=0.0)[:, None]
+    u = _root_real_parts(dp_du / np.where(scale > 0, scale, 1.0))
+    s = np.empty((B, u.shape[1] + 2))
+    s[:, 0] = 0.0
+    s[:, 1] = lengths
+    s[:, 2:] = np.fmin(np.fmax(u, 0.0), 1.0) * lengths[:, None]  # fmax also sends NaN to 0
+    out = np.full(s.shape, poly[:, -1:])  # Horner in s, as polyval does: the ends match it exactly
+    for j in range(m1 - 2, -1, -1):
+        out *= s
+        out += poly[:, j : j + 1]
+    return np.abs(out).max(axis=1)
+
+
+def _root_real_parts(P):
+    """Real parts of the roots of sum_k P[:, k] u^k (rows scaled to max |P| <= 1), (B, m):
+    closed form for m <= 2, batched companion-matrix eigenvalues above. A leading coefficient
+    below eps lowers the degree (on u in [0, 1] that term is below the rounding of the sum). A
+    root that does not exist comes out infinite or NaN; the caller clips it to an end of [0, 1],
+    a candidate anyway."""
+    B, m1 = P.shape
+    m = m1 - 1
+    if m <= 0:
+        return np.zeros((B, 0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if m == 1:
+            return -P[:, :1] / P[:, 1:]
+        if m == 2:  # c + b u + a u^2: the stable quadratic formula, right also for a = 0
+            c, b, a = P[:, 0], P[:, 1], P[:, 2]
+            q = -0.5 * (b + np.copysign(np.sqrt(np.maximum(b * b - 4 * a * c, 0.0)), b))
+            u = np.empty((B, 2))
+            u[:, 0] = q / a  # for b^2 < 4ac this is -b / 2a, the real part of both roots
+            u[:, 1] = c / q
+            return u
+    u = np.zeros((B, m))
+    full = np.abs(P[:, -1]) > np.finfo(float).eps
+    if full.any():
+        comp = np.zeros((int(full.sum()), m, m))
+        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+        comp[:, :, -1] = -P[full, :-1] / P[full, -1:]
+        u[full] = np.linalg.eigvals(comp).real
+    if not full.all():
+        u[~full, :-1] = _root_real_parts(P[~full, :-1])
+    return u

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from planner.curvature_path import CurvaturePath
+from planner.curvature_path import CurvaturePath, curvature_bounds_batch, polyder, polyval
 from planner.spiral import (COINCIDENT, NOT_FINITE, solve_cubic, solve_cubic_batch, wrap_angle)
 
 PAPER_START = (60.0, 60.0, np.pi / 4, 0.008)
@@ -89,6 +89,75 @@ def test_exact_curvature_bounds_dominate_dense_samples_and_are_attained():
         assert np.abs(samples.dkappa_ds).max() <= max_dk + 1e-15
         assert np.abs(samples.kappa).max() >= max_k - 1e-8  # attained within the sampling error
         assert np.abs(samples.dkappa_ds).max() >= max_dk - 1e-8
+
+
+def reference_max_abs_on(poly, length):
+    """The former scalar bound, one polynomial at a time: max |p| over the ends and the real
+    roots of p' inside (0, length) from numpy's polyroots."""
+    candidates = [0.0, length]
+    deriv = polyder(poly)
+    if np.any(deriv != 0):
+        roots = np.polynomial.polynomial.polyroots(np.trim_zeros(deriv, "b"))
+        real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
+        candidates.extend(real[(real > 0) & (real < length)])
+    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
+
+
+def term_scale(poly, length):
+    """sum_k |p_k| S^k: the size of the terms summed to evaluate p on [0, S], so the scale of
+    its rounding error (values 1e-15 apart relative to it are the same to rounding)."""
+    return float(np.sum(np.abs(poly) * length ** np.arange(len(poly))))
+
+
+def assert_bounds_are_exact(coeffs, lengths, n_samples=100_000):
+    """Batched bounds: equal to the scalar reference to 1e-15 of the term scale, never below a
+    dense sampling of [0, S] and above it by no more than the sampling error max|p''| h^2 / 8."""
+    max_k, max_dk = curvature_bounds_batch(coeffs, lengths)
+    for c, S, bounds in zip(coeffs, lengths, zip(max_k, max_dk)):
+        s = np.linspace(0.0, S, n_samples)
+        for poly, bound in zip((c, polyder(c)), bounds):
+            scale = term_scale(poly, S)
+            assert abs(bound - reference_max_abs_on(poly, S)) <= 1e-15 * scale
+            sampled = np.abs(polyval(poly, s)).max()
+            curvature2 = term_scale(polyder(polyder(poly)), S) if len(poly) > 2 else 0.0
+            assert sampled - 1e-15 * scale <= bound <= sampled + curvature2 * (s[1] ** 2) / 8 + 1e-15 * scale
+
+
+def test_batched_curvature_bounds_are_exact_over_the_paper_fan():
+    starts, goals = paper_fan()
+    results = solve_cubic_batch(starts, goals)
+    coeffs = np.array([r.coeffs for r in results])
+    lengths = np.array([r.length for r in results])
+    assert_bounds_are_exact(coeffs, lengths)
+    max_k, max_dk = curvature_bounds_batch(coeffs, lengths)
+    assert [r.curvature_bounds() for r in results] == list(zip(max_k, max_dk))  # one implementation
+
+
+unit_coeff = st.one_of(st.just(0.0), st.floats(1e-6, 1.0), st.floats(-1.0, -1e-6))
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.data(), order=st.integers(3, 9), rows=st.integers(1, 6))
+def test_batched_bounds_are_exact_for_random_polynomials_of_orders_3_to_9(data, order, rows):
+    # kappa(S u) = 0.05 sum_k a_k u^k with a_k in [-1, 1], some exactly 0 (a lower degree)
+    a = np.array(data.draw(st.lists(st.lists(unit_coeff, min_size=order + 1, max_size=order + 1),
+                                    min_size=rows, max_size=rows)))
+    lengths = np.array(data.draw(st.lists(st.floats(0.01, 1000.0), min_size=rows, max_size=rows)))
+    coeffs = 0.05 * a / lengths[:, None] ** np.arange(order + 1)
+    assert_bounds_are_exact(coeffs, lengths)
+
+
+def test_a_negligible_leading_coefficient_lowers_the_degree():
+    base = np.array([0.01, -0.03, 0.05, 0.0, 0.02, 0.0])  # in u = s / S
+    lengths = np.array([50.0, 50.0, 50.0])
+    a = np.tile(base, (3, 1))
+    a[:, 5] = [0.0, 1e-300, 1e-20]
+    coeffs = a / lengths[:, None] ** np.arange(6)
+    max_k, max_dk = curvature_bounds_batch(coeffs, lengths)
+    s = np.linspace(0.0, 50.0, 100_001)
+    for c, k, dk in zip(coeffs, max_k, max_dk):
+        assert k == pytest.approx(np.abs(polyval(c, s)).max(), rel=1e-9)
+        assert dk == pytest.approx(np.abs(polyval(polyder(c), s)).max(), rel=1e-9)
 
 
 def test_samples_match_the_end_state_and_the_integrator():

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.curvature_path import CurvaturePath, end_state_and_jacobian
+from planner.curvature_path import CurvaturePath, curvature_bounds_batch, end_state_and_jacobian
 
 # End-point tolerances, for every solver of the planner: Newton iterates until TOL_*; a polished
 # optimised path is accepted within ACCEPT_* (a little looser, for its longer polynomials).
@@ -66,6 +66,36 @@ class SpiralResult:
 
     def curvature_bounds(self) -> tuple[float, float]:
         return self.path.curvature_bounds()
+
+
+@dataclass(frozen=True)
+class SpiralBatch:
+    """Outcome of B solves as arrays, row i for problem i: the batched form of SpiralResult, for
+    callers that go on with the whole batch (curvature bounds, records) without a Python loop."""
+
+    status: np.ndarray  # (B,) int, one of the statuses above
+    nit: np.ndarray  # (B,) Newton iterations
+    residual: np.ndarray  # (B, 4) achieved end state minus goal; inf where never solved
+    starts: np.ndarray  # (B, 3) start poses (x0, y0, theta0)
+    coeffs: np.ndarray  # (B, 4) [kappa0, a, b, c]
+    length: np.ndarray  # (B,) S [mm]
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.status == CONVERGED
+
+    def curvature_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (max |kappa|, max |dkappa/ds|) on [0, S] of every row's path, each (B,)."""
+        return curvature_bounds_batch(self.coeffs, self.length)
+
+    def results(self) -> list["SpiralResult"]:
+        starts, lengths = self.starts.tolist(), self.length.tolist()
+        return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, self.residual[i],
+                             CurvaturePath(tuple(starts[i]), self.coeffs[i], lengths[i]))
+                for i, (st, it) in enumerate(zip(self.status.tolist(), self.nit.tolist()))]
 
 
 def wrap_angle(a):
@@ -131,6 +161,11 @@ def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = 
     Never raises for a goal it cannot reach: each result says success=False and why. With `gain`
     (the paper's mu), steps are p <- p + gain dp without line search.
     """
+    return solve_cubic_arrays(starts, goals, gain, max_iter).results()
+
+
+def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralBatch:
+    """The solve of `solve_cubic_batch`, its outcome as one SpiralBatch of arrays."""
     starts = np.atleast_2d(np.asarray(starts, float)).copy()
     goals = np.atleast_2d(np.asarray(goals, float)).copy()
     status, chord = _screen(starts, goals)
@@ -155,7 +190,9 @@ def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = 
         status[status == -1] = MAX_ITERATIONS
     # A stall at a point that already meets the tolerance is convergence, not failure.
     status[(status == STALLED) & _converged(state.r)] = CONVERGED
-    return _results(status, nit, state)
+    residual = state.r.copy()
+    residual[(status == NOT_FINITE) | (status == COINCIDENT)] = np.inf
+    return SpiralBatch(status, nit, residual, state.starts[:, :3], state.coeffs, state.S)
 
 
 class _NewtonState:
@@ -211,15 +248,6 @@ def _screen(starts, goals):
     starts[bad] = [0.0, 0.0, 0.0, 0.0]
     goals[bad] = [1.0, 0.0, 0.0, 0.0]
     return status, np.where(bad, 1.0, chord)
-
-
-def _results(status, nit, state) -> list[SpiralResult]:
-    coeffs, residual = state.coeffs.copy(), state.r.copy()
-    residual[np.isin(status, (NOT_FINITE, COINCIDENT))] = np.inf
-    starts, lengths = state.starts[:, :3].tolist(), state.S.tolist()
-    return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, residual[i],
-                         CurvaturePath(tuple(starts[i]), coeffs[i], lengths[i]))
-            for i, (st, it) in enumerate(zip(status.tolist(), nit.tolist()))]
 
 
 def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:

@@ -77,3 +77,17 @@ def test_committed_default_map_is_what_riskmap_builds(cli, tmp_path):
     out = cli("riskmap", "--mni-y", "-8", "--out", tmp_path / "y-8.png")
     assert out.returncode == 0, out.stderr
     assert np.array_equal(load_riskmap(tmp_path / "y-8.png").levels, load_riskmap(DEFAULT_MAP).levels)
+
+
+def test_batch_records_are_the_single_records_of_the_same_solves():
+    from planner.spiral import solve_cubic_arrays
+    from sting_sim.cli.spiral import batch_records, records_json, result_record
+
+    starts = np.tile([60.0, 60.0, 0.785, 0.008], (4, 1))
+    goals = np.array([[130, 160, 0.2, 0.008], [60, 60, 0.2, 0.008], [0, 0, 0, 0], [130, 160, 0.9, 0.008]])
+    batch = solve_cubic_arrays(starts, goals)
+    records = batch_records(batch)
+    assert records == [result_record(r) for r in batch.results()]
+    assert [r["success"] for r in records] == [True, False, False, True]
+    assert records[1]["residual"] == [None] * 4 and records[1]["max_abs_kappa"] is None
+    assert json.loads(records_json(records)) == records

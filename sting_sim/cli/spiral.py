@@ -8,24 +8,49 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import InputError
-from planner.io import atomic_write_json, read_json
-from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
+from planner.io import atomic_write_bytes, read_json
+from planner.spiral import MESSAGES, SpiralBatch, SpiralResult, solve_cubic, solve_cubic_arrays
 from sting_sim.cli.args import finite_or_none
 
 
 def result_record(result: SpiralResult) -> dict:
     """The JSON record of one solve (the `--json` and `--batch` output format)."""
     max_k, max_dk = result.curvature_bounds() if result.success else (None, None)
+    return _record(bool(result.success), result.message, finite_or_none(result.coeffs), result.length,
+                   finite_or_none(result.residual), result.nit, max_k, max_dk)
+
+
+def batch_records(batch: SpiralBatch) -> list[dict]:
+    """The records of a whole batch, as result_record gives them one by one, with the curvature
+    bounds found for all rows at once and the values taken out of numpy in one go."""
+    ok = batch.success.tolist()
+    max_k, max_dk = (b.tolist() for b in batch.curvature_bounds())
+    residual = batch.residual.tolist()
+    for i in np.flatnonzero(~np.isfinite(batch.residual).all(axis=1)).tolist():
+        residual[i] = finite_or_none(residual[i])
+    return [_record(s, MESSAGES[st], c, L, r, it, k, dk) for s, st, c, L, r, it, k, dk in zip(
+        ok, batch.status.tolist(), batch.coeffs.tolist(), batch.length.tolist(), residual,
+        batch.nit.tolist(), max_k, max_dk)]
+
+
+def _record(success, message, coeffs, length, residual, iterations, max_k, max_dk) -> dict:
+    """One record; the path's values (coeffs, length, bounds) only for a solved spiral."""
     return {
-        "success": bool(result.success),
-        "message": result.message,
-        "coeffs": finite_or_none(result.coeffs) if result.success else None,
-        "length": result.length if result.success else None,
-        "residual": finite_or_none(result.residual),
-        "iterations": result.nit,
-        "max_abs_kappa": max_k,
-        "max_abs_dkappa": max_dk,
+        "success": success,
+        "message": message,
+        "coeffs": coeffs if success else None,
+        "length": length if success else None,
+        "residual": residual,
+        "iterations": iterations,
+        "max_abs_kappa": max_k if success else None,
+        "max_abs_dkappa": max_dk if success else None,
     }
+
+
+def records_json(records: list) -> str:
+    """A JSON list with one record per line: json's C encoder writes each line (an indented
+    dump goes through its pure-Python encoder, three times slower)."""
+    return "[\n" + ",\n".join(map(json.dumps, records)) + "\n]\n"
 
 
 def run_single(start, goal, as_json: bool) -> int:
@@ -79,13 +104,12 @@ def run_batch(in_path: Path, out_path: Path | None) -> int:
         starts.append(start)
         goals.append(goal)
     if valid:
-        for i, result in zip(valid, solve_cubic_batch(np.array(starts), np.array(goals))):
-            records[i] = result_record(result)
+        for i, record in zip(valid, batch_records(solve_cubic_arrays(np.array(starts), np.array(goals)))):
+            records[i] = record
     if out_path is None:
-        json.dump(records, sys.stdout, indent=1)
-        print()
+        sys.stdout.write(records_json(records))
     else:
-        atomic_write_json(out_path, records)
+        atomic_write_bytes(out_path, records_json(records).encode())
         solved = sum(r["success"] for r in records)
         print(f"{solved} of {len(records)} spirals solved; wrote {out_path}")
     return 0

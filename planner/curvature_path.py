@@ -49,12 +49,18 @@ def theta_coeffs(theta0, coeffs):
 
 @lru_cache(maxsize=16)
 def _tables(n1: int):
-    """Constants for n + 1 coefficients: u_i^j at the nodes (j = 1 .. n+1) as (n+1, N); w_i u_i^j
-    (j = 0 .. n+1) as (N, n+2), so a moment sum_i w_i u_i^j g_i is one matrix product; powers
-    0 .. n+2; 1/(k+1) for k = 0 .. n; and the free-coefficient indices k = 1 .. n."""
-    u_pow = GL_U[None, :] ** np.arange(n1 + 1)[:, None]
+    """Constants for n + 1 coefficients: u_i^(k+1) (k = 0 .. n) at the N nodes and at u = 1, as
+    (n+1, N+1), so theta at the nodes and at the end is one matrix product; w_i u_i^j (j = 0 ..
+    n+1) as (N+1, n+2) with a zero row for u = 1, so the moments sum_i w_i u_i^j g_i are one
+    product; powers 0 .. n+2; 1/(k+1) for k = 0 .. n; the free-coefficient indices k = 1 .. n;
+    and -1/(k+1), +1/(k+1) for k = 1 .. n, the signs of d(x, y)/d c_k."""
+    u = np.append(GL_U, 1.0)
+    u_pow = u[None, :] ** np.arange(n1 + 1)[:, None]
+    w_u_pow = (u_pow * np.append(GL_W, 0.0)).T
     kk = np.arange(1, n1)
-    return u_pow[1:], (u_pow * GL_W).T, np.arange(n1 + 2), 1.0 / np.arange(1, n1 + 1), kk, 1.0 / (kk + 1)
+    inv_kk1 = 1.0 / (kk + 1)
+    return (u_pow[1:], w_u_pow, np.arange(n1 + 2), 1.0 / np.arange(1, n1 + 1), kk,
+            np.stack([-inv_kk1, inv_kk1]))
 
 
 def end_state_and_jacobian(start, coeffs, length):
@@ -62,33 +68,35 @@ def end_state_and_jacobian(start, coeffs, length):
 
     start: (B, 3) poses (x0, y0, theta0); coeffs: (B, n+1), coeffs[:, 0] = kappa0 is held fixed;
     length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1). Integrals use the substitution
-    s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i u_i^m g(S u_i).
+    s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i u_i^m g(S u_i). Written for few
+    problems as much as for many: each line is one or two numpy calls on the whole batch.
     """
     S = length
     B, n1 = coeffs.shape  # n + 1 coefficients
-    u_pow, w_u_pow, powers, inv_k1, kk, inv_kk1 = _tables(n1)
+    u_pow, w_u_pow, powers, inv_k1, kk, signed_inv_kk1 = _tables(n1)
     S_pow = S[:, None] ** powers  # S^0 .. S^(n+2)
-    m = coeffs * S_pow[:, 1 : n1 + 1] * inv_k1  # theta(S u) - theta0 = sum_k m_k u^(k+1)
-    theta_nodes = start[:, 2:3] + m @ u_pow
-    mom_c = np.cos(theta_nodes) @ w_u_pow  # sum_i w_i u_i^j cos theta_i, j = 0 .. n+1
-    mom_s = np.sin(theta_nodes) @ w_u_pow
+    S_k1 = S_pow[:, 1 : n1 + 1] * inv_k1  # S^(k+1) / (k+1) = d theta(S) / d c_k
+    theta = np.dot(coeffs * S_k1, u_pow)  # theta(S u) - theta0 = sum_k c_k S^(k+1) u^(k+1) / (k+1)
+    theta += start[:, 2:3]  # at the nodes, then at u = 1
+    trig = np.empty((2, B, theta.shape[1]))
+    np.cos(theta, out=trig[0])
+    np.sin(theta, out=trig[1])
+    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, n1 + 1).transpose(1, 0, 2)
+    # mom[:, 0, j], mom[:, 1, j] = sum_i w_i u_i^j (cos, sin) theta_i
     end = np.empty((B, 4))
-    end[:, 0] = start[:, 0] + S * mom_c[:, 0]
-    end[:, 1] = start[:, 1] + S * mom_s[:, 0]
-    end[:, 2] = start[:, 2] + m.sum(axis=1)
-    end[:, 3] = np.einsum("ij,ij->i", coeffs, S_pow[:, :n1])
+    end[:, :2] = start[:, :2] + S[:, None] * mom[:, :, 0]
+    end[:, 2] = theta[:, -1]
+    end[:, 3] = np.add.reduce(coeffs * S_pow[:, :n1], axis=1)
 
     J = np.empty((B, 4, n1))
-    # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds
-    scale = S_pow[:, 3 : n1 + 2] * inv_kk1
-    J[:, 0, :-1] = -scale * mom_s[:, 2:]
-    J[:, 1, :-1] = scale * mom_c[:, 2:]
-    J[:, 2, :-1] = S_pow[:, 2 : n1 + 1] * inv_kk1
+    # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds and
+    # d y(S)/d c_k = +int cos(theta) s^(k+1)/(k+1) ds
+    J[:, :2, :-1] = S_pow[:, None, 3 : n1 + 2] * signed_inv_kk1 * mom[:, ::-1, 2:]
+    J[:, 2, :-1] = S_k1[:, 1:]
     J[:, 3, :-1] = S_pow[:, 1:n1]
-    J[:, 0, -1] = np.cos(end[:, 2])
-    J[:, 1, -1] = np.sin(end[:, 2])
+    J[:, :2, -1] = trig[:, :, -1].T  # (cos, sin) theta(S)
     J[:, 2, -1] = end[:, 3]
-    J[:, 3, -1] = np.einsum("ij,ij->i", coeffs[:, 1:] * kk, S_pow[:, : n1 - 1])
+    J[:, 3, -1] = np.add.reduce(coeffs[:, 1:] * kk * S_pow[:, : n1 - 1], axis=1)
     return end, J
 
 

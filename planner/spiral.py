@@ -114,15 +114,24 @@ def initial_guess(start: np.ndarray, goal: np.ndarray):
     conditions at S0: the heading and curvature conditions exactly, and zero lateral offset from
     the chord in the small-angle approximation, int_0^S0 (theta(s) - phi) ds = 0 with phi the
     chord direction. Returns (coeffs (B, 4), S (B,))."""
-    dx, dy = goal[:, 0] - start[:, 0], goal[:, 1] - start[:, 1]
+    delta = goal - start
+    dx, dy = delta[:, 0], delta[:, 1]
     d = np.hypot(dx, dy)
-    dtheta = wrap_angle(goal[:, 2] - start[:, 2])
+    dtheta = wrap_angle(delta[:, 2])
     S = d * (dtheta**2 / 5 + 1) + 2 * np.abs(dtheta) / 5
-    k0, kT = start[:, 3], goal[:, 3]
+    k0 = start[:, 3]
     psi0 = wrap_angle(start[:, 2] - np.arctan2(dy, dx))  # start heading relative to the chord
-    rhs = np.stack([kT - k0, dtheta / S - k0, -psi0 / S - k0 / 2], axis=0)
-    abc = (_GUESS_INVERSE @ rhs).T / (S[:, None] ** np.arange(1, 4))
-    return np.concatenate([k0[:, None], abc], axis=1), S
+    rhs = np.empty((len(S), 3))
+    rhs[:, 0] = delta[:, 3]  # kT - k0
+    rhs[:, 1] = dtheta / S - k0
+    rhs[:, 2] = -psi0 / S - k0 / 2
+    coeffs = np.empty((len(S), 4))
+    coeffs[:, 0] = k0
+    coeffs[:, 1:] = np.dot(rhs, _GUESS_INVERSE.T) / S[:, None] ** _GUESS_POWERS
+    return coeffs, S
+
+
+_GUESS_POWERS = np.arange(1.0, 4.0)  # (a S, b S², c S³) -> (a, b, c)
 
 
 def _residual(start, goal, coeffs, S):
@@ -134,25 +143,30 @@ def _residual(start, goal, coeffs, S):
 
 def _merit(r, weights):
     """Squared weighted residual; weights (1, 1, L, L²) make heading and curvature lengths."""
-    return np.einsum("ij,ij->i", r * weights, r * weights)
+    rw = r * weights
+    return np.add.reduce(rw * rw, axis=1)
+
+
+_MERIT_POWERS = np.array([0.0, 0.0, 1.0, 2.0])  # weights = L ** _MERIT_POWERS, L the chord
+_TOL = np.array([TOL_MM, TOL_MM, TOL_RAD, TOL_KAPPA])
 
 
 def _converged(r):
-    a = np.abs(r)
-    return (a[:, 0] <= TOL_MM) & (a[:, 1] <= TOL_MM) & (a[:, 2] <= TOL_RAD) & (a[:, 3] <= TOL_KAPPA)
+    return np.logical_and.reduce(np.abs(r) <= _TOL, axis=1)
+
+
+_COL_POWERS = np.array([-1.0, -2.0, -3.0, 0.0])
 
 
 def _newton_step(J, r, S):
     """dp solving J dp = -r, with columns scaled by S^-k (S^-1, S^-2, S^-3, 1) for conditioning."""
-    col = np.ones((len(S), 4))
-    col[:, 0] = 1 / S
-    col[:, 1] = col[:, 0] ** 2
-    col[:, 2] = col[:, 0] ** 3
+    col = S[:, None] ** _COL_POWERS
+    J_scaled = J * col[:, None, :]
     try:
-        dq = np.linalg.solve(J * col[:, None, :], -r[..., None])[..., 0]
+        dq = np.linalg.solve(J_scaled, r[..., None])
     except np.linalg.LinAlgError:
-        dq = (np.linalg.pinv(J * col[:, None, :]) @ -r[..., None])[..., 0]
-    return dq * col
+        dq = np.linalg.pinv(J_scaled) @ r[..., None]
+    return -(dq[..., 0] * col)
 
 
 def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> list[SpiralResult]:
@@ -166,27 +180,30 @@ def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = 
 
 def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralBatch:
     """The solve of `solve_cubic_batch`, its outcome as one SpiralBatch of arrays."""
-    starts = np.atleast_2d(np.asarray(starts, float)).copy()
-    goals = np.atleast_2d(np.asarray(goals, float)).copy()
+    starts = np.array(starts, float, ndmin=2)  # copies: _screen edits them
+    goals = np.array(goals, float, ndmin=2)
     status, chord = _screen(starts, goals)
-    weights = np.column_stack([np.ones_like(chord), np.ones_like(chord), chord, chord**2])
-    state = _NewtonState(*initial_guess(starts, goals), starts, goals, weights)
+    state = _NewtonState(*initial_guess(starts, goals), starts, goals, chord[:, None] ** _MERIT_POWERS)
+    max_S = MAX_LENGTH_FACTOR * chord
     nit = np.zeros(len(starts), int)
+    active = status == -1  # still iterating
     for _ in range(max_iter):
-        active = status == -1
         done = active & _converged(state.r)
         status[done] = CONVERGED
         active &= ~done
         if not active.any():
             break
-        dp = _newton_step(state.J, state.r, state.S) * active[:, None]  # finished problems stay put
+        dp = _newton_step(state.J, state.r, state.S)
+        dp *= active[:, None]  # finished problems stay put
         stalled = state.line_search(dp, active, gain)
         nit += active
         status[stalled] = STALLED
-        status[active & ~stalled & (state.S > MAX_LENGTH_FACTOR * chord)] = DIVERGED
+        active &= ~stalled
+        diverged = active & (state.S > max_S)
+        status[diverged] = DIVERGED
+        active &= ~diverged
     else:
-        still = status == -1
-        status[still & _converged(state.r)] = CONVERGED
+        status[active & _converged(state.r)] = CONVERGED
         status[status == -1] = MAX_ITERATIONS
     # A stall at a point that already meets the tolerance is convergence, not failure.
     status[(status == STALLED) & _converged(state.r)] = CONVERGED
@@ -208,31 +225,35 @@ class _NewtonState:
         """Move active problems by mu dp: backtracking from mu = 1 with Armijo's test on the
         merit, or the fixed paper gain. Returns the mask of active problems no step improved."""
         pending = active.copy()
-        mu = np.where(active, 1.0 if gain is None else float(gain), 0.0)
+        mu = active * (1.0 if gain is None else float(gain))
+        min_S = 0.25 * self.S
         for _ in range(1 if gain is not None else 30):
+            step = mu[:, None] * dp
             c_try = self.coeffs.copy()
-            c_try[:, 1:] += mu[:, None] * dp[:, :3]
-            S_try = self.S + mu * dp[:, 3]
-            positive = S_try > 0.25 * self.S
-            S_try = np.where(positive, S_try, self.S)
+            c_try[:, 1:] += step[:, :3]
+            S_try = self.S + step[:, 3]
+            positive = S_try > min_S
+            np.copyto(S_try, self.S, where=~positive)
             r_try, J_try = _residual(self.starts, self.goals, c_try, S_try)
             phi_try = _merit(r_try, self.weights)
-            accept = pending & positive & np.isfinite(phi_try)
+            accept = pending & positive
+            accept &= np.isfinite(phi_try)
             if gain is None:
                 accept &= phi_try <= (1 - 2e-4 * mu) * self.phi
             self._take(accept, c_try, S_try, r_try, J_try, phi_try)
             pending &= ~accept
             if not pending.any():
                 break
-            mu = np.where(pending, 0.5 * mu, 0.0)
+            mu *= 0.5
+            mu *= pending
         return pending
 
     def _take(self, rows, coeffs, S, r, J, phi):
         if rows.all():
             self.coeffs, self.S, self.r, self.J, self.phi = coeffs, S, r, J, phi
-            return
-        self.coeffs[rows], self.S[rows], self.r[rows], self.J[rows], self.phi[rows] = (
-            coeffs[rows], S[rows], r[rows], J[rows], phi[rows])
+        elif rows.any():
+            self.coeffs[rows], self.S[rows], self.r[rows], self.J[rows], self.phi[rows] = (
+                coeffs[rows], S[rows], r[rows], J[rows], phi[rows])
 
 
 def _screen(starts, goals):
@@ -245,9 +266,11 @@ def _screen(starts, goals):
     scale = np.maximum(1.0, np.abs(np.where(finite[:, None], starts[:, :2], 0.0)).max(axis=1))
     status[finite & (chord <= 1e-9 * scale)] = COINCIDENT
     bad = status != -1
-    starts[bad] = [0.0, 0.0, 0.0, 0.0]
-    goals[bad] = [1.0, 0.0, 0.0, 0.0]
-    return status, np.where(bad, 1.0, chord)
+    if bad.any():
+        starts[bad] = [0.0, 0.0, 0.0, 0.0]
+        goals[bad] = [1.0, 0.0, 0.0, 0.0]
+        chord[bad] = 1.0
+    return status, chord
 
 
 def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:

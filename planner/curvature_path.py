@@ -52,28 +52,29 @@ def _tables(n1: int):
     """Constants for n + 1 coefficients: u_i^(k+1) (k = 0 .. n) at the N nodes and at u = 1, as
     (n+1, N+1), so theta at the nodes and at the end is one matrix product; w_i u_i^j (j = 0 ..
     n+1) as (N+1, n+2) with a zero row for u = 1, so the moments sum_i w_i u_i^j g_i are one
-    product; powers 0 .. n+2; 1/(k+1) for k = 0 .. n; the free-coefficient indices k = 1 .. n;
-    and -1/(k+1), +1/(k+1) for k = 1 .. n, the signs of d(x, y)/d c_k."""
+    product; powers 0 .. n+2; 1/(k+1) for k = 0 .. n; columns (1, k), so that
+    (c_k S^k) @ them = (kappa(S), S kappa'(S)); and -1/(k+1), +1/(k+1) for k = 1 .. n, the
+    signs and factors of d(x, y)/d c_k."""
     u = np.append(GL_U, 1.0)
     u_pow = u[None, :] ** np.arange(n1 + 1)[:, None]
     w_u_pow = (u_pow * np.append(GL_W, 0.0)).T
-    kk = np.arange(1, n1)
-    inv_kk1 = 1.0 / (kk + 1)
-    return (u_pow[1:], w_u_pow, np.arange(n1 + 2), 1.0 / np.arange(1, n1 + 1), kk,
-            np.stack([-inv_kk1, inv_kk1]))
+    inv_kk1 = 1.0 / np.arange(2.0, n1 + 1)
+    return (u_pow[1:], w_u_pow, np.arange(n1 + 2.0), 1.0 / np.arange(1.0, n1 + 1),
+            np.column_stack([np.ones(n1), np.arange(n1)]), np.stack([-inv_kk1, inv_kk1])[:, None, :])
 
 
 def end_state_and_jacobian(start, coeffs, length):
     """End state (x, y, theta, kappa)(S) and its Jacobian w.r.t. p = [coeffs[1:], S].
 
     start: (B, 3) poses (x0, y0, theta0); coeffs: (B, n+1), coeffs[:, 0] = kappa0 is held fixed;
-    length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1). Integrals use the substitution
-    s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i u_i^m g(S u_i). Written for few
-    problems as much as for many: each line is one or two numpy calls on the whole batch.
+    length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1) (views of arrays stored component
+    first). Integrals use the substitution s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i
+    u_i^m g(S u_i). Written for a few problems as much as for many: every line is one or two
+    numpy calls on the whole batch.
     """
     S = length
     B, n1 = coeffs.shape  # n + 1 coefficients
-    u_pow, w_u_pow, powers, inv_k1, kk, signed_inv_kk1 = _tables(n1)
+    u_pow, w_u_pow, powers, inv_k1, kappa_cols, signed_inv_kk1 = _tables(n1)
     S_pow = S[:, None] ** powers  # S^0 .. S^(n+2)
     S_k1 = S_pow[:, 1 : n1 + 1] * inv_k1  # S^(k+1) / (k+1) = d theta(S) / d c_k
     theta = np.dot(coeffs * S_k1, u_pow)  # theta(S u) - theta0 = sum_k c_k S^(k+1) u^(k+1) / (k+1)
@@ -81,23 +82,23 @@ def end_state_and_jacobian(start, coeffs, length):
     trig = np.empty((2, B, theta.shape[1]))
     np.cos(theta, out=trig[0])
     np.sin(theta, out=trig[1])
-    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, n1 + 1).transpose(1, 0, 2)
-    # mom[:, 0, j], mom[:, 1, j] = sum_i w_i u_i^j (cos, sin) theta_i
-    end = np.empty((B, 4))
-    end[:, :2] = start[:, :2] + S[:, None] * mom[:, :, 0]
-    end[:, 2] = theta[:, -1]
-    end[:, 3] = np.add.reduce(coeffs * S_pow[:, :n1], axis=1)
+    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, -1)  # sum_i w_i u_i^j (cos, sin) theta_i
+    kappa = np.dot(coeffs * S_pow[:, :n1], kappa_cols)  # kappa(S), S kappa'(S)
+    end = np.empty((4, B))
+    end[:2] = start[:, :2].T + S * mom[:, :, 0]
+    end[2] = theta[:, -1]
+    end[3] = kappa[:, 0]
 
-    J = np.empty((B, 4, n1))
+    J = np.empty((4, B, n1))
     # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds and
     # d y(S)/d c_k = +int cos(theta) s^(k+1)/(k+1) ds
-    J[:, :2, :-1] = S_pow[:, None, 3 : n1 + 2] * signed_inv_kk1 * mom[:, ::-1, 2:]
-    J[:, 2, :-1] = S_k1[:, 1:]
-    J[:, 3, :-1] = S_pow[:, 1:n1]
-    J[:, :2, -1] = trig[:, :, -1].T  # (cos, sin) theta(S)
-    J[:, 2, -1] = end[:, 3]
-    J[:, 3, -1] = np.add.reduce(coeffs[:, 1:] * kk * S_pow[:, : n1 - 1], axis=1)
-    return end, J
+    J[:2, :, :-1] = S_pow[:, 3 : n1 + 2] * signed_inv_kk1 * mom[::-1, :, 2:]
+    J[2, :, :-1] = S_k1[:, 1:]
+    J[3, :, :-1] = S_pow[:, 1:n1]
+    J[:2, :, -1] = trig[:, :, -1]  # (cos, sin) theta(S)
+    J[2, :, -1] = kappa[:, 0]
+    J[3, :, -1] = kappa[:, 1] / S
+    return end.T, J.transpose(1, 0, 2)
 
 
 @dataclass(frozen=True)

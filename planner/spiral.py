@@ -137,7 +137,10 @@ _GUESS_POWERS = np.arange(1.0, 4.0)  # (a S, b S², c S³) -> (a, b, c)
 def _residual(start, goal, coeffs, S):
     end, J = end_state_and_jacobian(start, coeffs, S)
     r = end - goal
-    r[:, 2] = wrap_angle(r[:, 2])
+    dtheta = r[:, 2]  # wrapped to (-pi, pi] in place, as wrap_angle does
+    np.subtract(np.pi, dtheta, out=dtheta)
+    np.mod(dtheta, 2 * np.pi, out=dtheta)
+    np.subtract(np.pi, dtheta, out=dtheta)
     return r, J
 
 
@@ -187,39 +190,49 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
     max_S = MAX_LENGTH_FACTOR * chord
     nit = np.zeros(len(starts), int)
     active = status == -1  # still iterating
+    screened = ~active
     for _ in range(max_iter):
         done = active & _converged(state.r)
-        status[done] = CONVERGED
-        active &= ~done
-        if not active.any():
+        if np.count_nonzero(done):  # count_nonzero: cheaper than .any() on a few elements
+            status[done] = CONVERGED
+            active &= ~done
+        if not np.count_nonzero(active):
             break
-        dp = _newton_step(state.J, state.r, state.S)
+        dp = np.zeros_like(state.p)  # [0, da, db, dc, dS]: kappa0 stays
+        dp[:, 1:] = _newton_step(state.J, state.r, state.S)
         dp *= active[:, None]  # finished problems stay put
         stalled = state.line_search(dp, active, gain)
         nit += active
-        status[stalled] = STALLED
-        active &= ~stalled
+        if np.count_nonzero(stalled):
+            status[stalled] = STALLED
+            active &= ~stalled
         diverged = active & (state.S > max_S)
-        status[diverged] = DIVERGED
-        active &= ~diverged
+        if np.count_nonzero(diverged):
+            status[diverged] = DIVERGED
+            active &= ~diverged
     else:
         status[active & _converged(state.r)] = CONVERGED
         status[status == -1] = MAX_ITERATIONS
     # A stall at a point that already meets the tolerance is convergence, not failure.
     status[(status == STALLED) & _converged(state.r)] = CONVERGED
     residual = state.r.copy()
-    residual[(status == NOT_FINITE) | (status == COINCIDENT)] = np.inf
-    return SpiralBatch(status, nit, residual, state.starts[:, :3], state.coeffs, state.S)
+    residual[screened] = np.inf
+    return SpiralBatch(status, nit, residual, state.starts[:, :3], state.p[:, :4], state.p[:, 4])
 
 
 class _NewtonState:
-    """The batch's current iterate (coeffs, S) with its residual r, Jacobian J and merit phi."""
+    """The batch's current iterate p = [coeffs, S] (B, 5), with its residual r, Jacobian J and
+    merit phi."""
 
     def __init__(self, coeffs, S, starts, goals, weights):
         self.starts, self.goals, self.weights = starts, goals, weights
-        self.coeffs, self.S = coeffs, S
+        self.p = np.column_stack([coeffs, S])
         self.r, self.J = _residual(starts, goals, coeffs, S)
         self.phi = _merit(self.r, weights)
+
+    @property
+    def S(self):
+        return self.p[:, 4]
 
     def line_search(self, dp, active, gain):
         """Move active problems by mu dp: backtracking from mu = 1 with Armijo's test on the
@@ -227,46 +240,46 @@ class _NewtonState:
         pending = active.copy()
         mu = active * (1.0 if gain is None else float(gain))
         min_S = 0.25 * self.S
+        armijo = 2e-4 * self.phi  # accept phi_try <= phi - 2e-4 mu phi
         for _ in range(1 if gain is not None else 30):
-            step = mu[:, None] * dp
-            c_try = self.coeffs.copy()
-            c_try[:, 1:] += step[:, :3]
-            S_try = self.S + step[:, 3]
+            p_try = mu[:, None] * dp
+            p_try += self.p
+            S_try = p_try[:, 4]
             positive = S_try > min_S
-            np.copyto(S_try, self.S, where=~positive)
-            r_try, J_try = _residual(self.starts, self.goals, c_try, S_try)
+            np.maximum(S_try, min_S, out=S_try)  # a row that is not positive is not taken anyway
+            r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
             phi_try = _merit(r_try, self.weights)
             accept = pending & positive
             accept &= np.isfinite(phi_try)
             if gain is None:
-                accept &= phi_try <= (1 - 2e-4 * mu) * self.phi
-            self._take(accept, c_try, S_try, r_try, J_try, phi_try)
+                accept &= phi_try <= self.phi - armijo * mu
+            self._take(accept, p_try, r_try, J_try, phi_try)
             pending &= ~accept
-            if not pending.any():
+            if not np.count_nonzero(pending):
                 break
             mu *= 0.5
             mu *= pending
         return pending
 
-    def _take(self, rows, coeffs, S, r, J, phi):
-        if rows.all():
-            self.coeffs, self.S, self.r, self.J, self.phi = coeffs, S, r, J, phi
-        elif rows.any():
-            self.coeffs[rows], self.S[rows], self.r[rows], self.J[rows], self.phi[rows] = (
-                coeffs[rows], S[rows], r[rows], J[rows], phi[rows])
+    def _take(self, rows, p, r, J, phi):
+        n = np.count_nonzero(rows)
+        if n == len(rows):
+            self.p, self.r, self.J, self.phi = p, r, J, phi
+        elif n:
+            self.p[rows], self.r[rows], self.J[rows], self.phi[rows] = p[rows], r[rows], J[rows], phi[rows]
 
 
 def _screen(starts, goals):
     """Status -1 (to solve), NOT_FINITE or COINCIDENT per problem, and the chord lengths [mm].
     Screened-out problems are replaced in place by a harmless one so the batch stays finite."""
     status = np.full(len(starts), -1)
-    finite = np.isfinite(starts).all(axis=1) & np.isfinite(goals).all(axis=1)
+    finite = np.logical_and.reduce(np.isfinite(starts) & np.isfinite(goals), axis=1)
     status[~finite] = NOT_FINITE
     chord = np.hypot(goals[:, 0] - starts[:, 0], goals[:, 1] - starts[:, 1])
-    scale = np.maximum(1.0, np.abs(np.where(finite[:, None], starts[:, :2], 0.0)).max(axis=1))
+    scale = np.maximum(1.0, np.abs(starts[:, :2]).max(axis=1))  # NaN where not finite
     status[finite & (chord <= 1e-9 * scale)] = COINCIDENT
     bad = status != -1
-    if bad.any():
+    if np.count_nonzero(bad):
         starts[bad] = [0.0, 0.0, 0.0, 0.0]
         goals[bad] = [1.0, 0.0, 0.0, 0.0]
         chord[bad] = 1.0

@@ -98,9 +98,14 @@ class SpiralBatch:
                 for i, (st, it) in enumerate(zip(self.status.tolist(), self.nit.tolist()))]
 
 
+# Constants of the inner loops as 0-d arrays: numpy combines an array with one of these in about
+# half the time it takes with a Python float (which it must first convert).
+_PI, _TWO_PI, _QUARTER, _HALF, _ARMIJO = (np.array(v) for v in (np.pi, 2 * np.pi, 0.25, 0.5, 2e-4))
+
+
 def wrap_angle(a):
     """Angle(s) wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+    return _PI - np.mod(_PI - np.asarray(a, float), _TWO_PI)
 
 
 # The initial guess's three linear conditions, each divided by S, S², S³ to balance them:
@@ -138,9 +143,9 @@ def _residual(start, goal, coeffs, S):
     end, J = end_state_and_jacobian(start, coeffs, S)
     r = end - goal
     dtheta = r[:, 2]  # wrapped to (-pi, pi] in place, as wrap_angle does
-    np.subtract(np.pi, dtheta, out=dtheta)
-    np.mod(dtheta, 2 * np.pi, out=dtheta)
-    np.subtract(np.pi, dtheta, out=dtheta)
+    np.subtract(_PI, dtheta, out=dtheta)
+    np.mod(dtheta, _TWO_PI, out=dtheta)
+    np.subtract(_PI, dtheta, out=dtheta)
     return r, J
 
 
@@ -151,7 +156,7 @@ def _merit(r, weights):
 
 
 _MERIT_POWERS = np.array([0.0, 0.0, 1.0, 2.0])  # weights = L ** _MERIT_POWERS, L the chord
-_TOL = np.array([TOL_MM, TOL_MM, TOL_RAD, TOL_KAPPA])
+_TOL = np.array([[TOL_MM, TOL_MM, TOL_RAD, TOL_KAPPA]])
 
 
 def _converged(r):
@@ -196,11 +201,13 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
         if np.count_nonzero(done):  # count_nonzero: cheaper than .any() on a few elements
             status[done] = CONVERGED
             active &= ~done
-        if not np.count_nonzero(active):
+        n_active = np.count_nonzero(active)
+        if not n_active:
             break
-        dp = np.zeros_like(state.p)  # [0, da, db, dc, dS]: kappa0 stays
+        dp = np.zeros(state.p.shape)  # [0, da, db, dc, dS]: kappa0 stays
         dp[:, 1:] = _newton_step(state.J, state.r, state.S)
-        dp *= active[:, None]  # finished problems stay put
+        if n_active < len(active):
+            dp *= active[:, None]  # finished problems stay put
         stalled = state.line_search(dp, active, gain)
         nit += active
         if np.count_nonzero(stalled):
@@ -226,7 +233,9 @@ class _NewtonState:
 
     def __init__(self, coeffs, S, starts, goals, weights):
         self.starts, self.goals, self.weights = starts, goals, weights
-        self.p = np.column_stack([coeffs, S])
+        self.p = np.empty((len(S), 5))
+        self.p[:, :4] = coeffs
+        self.p[:, 4] = S
         self.r, self.J = _residual(starts, goals, coeffs, S)
         self.phi = _merit(self.r, weights)
 
@@ -236,14 +245,16 @@ class _NewtonState:
 
     def line_search(self, dp, active, gain):
         """Move active problems by mu dp: backtracking from mu = 1 with Armijo's test on the
-        merit, or the fixed paper gain. Returns the mask of active problems no step improved."""
+        merit, or the fixed paper gain. Returns the mask of active problems no step improved.
+        dp (zero for inactive problems) is scaled in place to the step being tried, mu dp."""
         pending = active.copy()
-        mu = active * (1.0 if gain is None else float(gain))
-        min_S = 0.25 * self.S
-        armijo = 2e-4 * self.phi  # accept phi_try <= phi - 2e-4 mu phi
+        mu = active * np.array(1.0 if gain is None else float(gain))
+        if gain is not None:
+            dp *= gain
+        min_S = _QUARTER * self.S
+        armijo = _ARMIJO * self.phi  # accept phi_try <= phi - 2e-4 mu phi
         for _ in range(1 if gain is not None else 30):
-            p_try = mu[:, None] * dp
-            p_try += self.p
+            p_try = self.p + dp
             S_try = p_try[:, 4]
             positive = S_try > min_S
             np.maximum(S_try, min_S, out=S_try)  # a row that is not positive is not taken anyway
@@ -257,8 +268,9 @@ class _NewtonState:
             pending &= ~accept
             if not np.count_nonzero(pending):
                 break
-            mu *= 0.5
+            mu *= _HALF
             mu *= pending
+            dp *= (_HALF * pending)[:, None]  # = mu dp_newton: halved where pending, else 0
         return pending
 
     def _take(self, rows, p, r, J, phi):
@@ -272,14 +284,17 @@ class _NewtonState:
 def _screen(starts, goals):
     """Status -1 (to solve), NOT_FINITE or COINCIDENT per problem, and the chord lengths [mm].
     Screened-out problems are replaced in place by a harmless one so the batch stays finite."""
-    status = np.full(len(starts), -1)
+    status = np.empty(len(starts), int)
+    status.fill(-1)
     finite = np.logical_and.reduce(np.isfinite(starts) & np.isfinite(goals), axis=1)
-    status[~finite] = NOT_FINITE
     chord = np.hypot(goals[:, 0] - starts[:, 0], goals[:, 1] - starts[:, 1])
-    scale = np.maximum(1.0, np.abs(starts[:, :2]).max(axis=1))  # NaN where not finite
-    status[finite & (chord <= 1e-9 * scale)] = COINCIDENT
-    bad = status != -1
-    if np.count_nonzero(bad):
+    scale = np.maximum.reduce(np.abs(starts[:, :2]), axis=1)  # NaN where not finite
+    coincident = chord <= 1e-9 * np.maximum(1.0, scale)
+    coincident &= finite
+    if np.count_nonzero(coincident) or np.count_nonzero(finite) < len(finite):
+        status[~finite] = NOT_FINITE
+        status[coincident] = COINCIDENT
+        bad = status != -1
         starts[bad] = [0.0, 0.0, 0.0, 0.0]
         goals[bad] = [1.0, 0.0, 0.0, 0.0]
         chord[bad] = 1.0
@@ -288,4 +303,5 @@ def _screen(starts, goals):
 
 def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:
     """Solve one cubic spiral from `start` to `goal`, each (x, y, theta, kappa) in mm, rad, 1/mm."""
-    return solve_cubic_batch([start], [goal], gain=gain, max_iter=max_iter)[0]
+    starts, goals = np.array(start, float, ndmin=2), np.array(goal, float, ndmin=2)
+    return solve_cubic_arrays(starts, goals, gain, max_iter).results()[0]

@@ -196,6 +196,7 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
     nit = np.zeros(len(starts), int)
     active = status == -1  # still iterating
     screened = ~active
+    any_stalled = False
     for _ in range(max_iter):
         done = active & _converged(state.r)
         if np.count_nonzero(done):  # count_nonzero: cheaper than .any() on a few elements
@@ -213,6 +214,7 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
         if np.count_nonzero(stalled):
             status[stalled] = STALLED
             active &= ~stalled
+            any_stalled = True
         diverged = active & (state.S > max_S)
         if np.count_nonzero(diverged):
             status[diverged] = DIVERGED
@@ -220,10 +222,11 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
     else:
         status[active & _converged(state.r)] = CONVERGED
         status[status == -1] = MAX_ITERATIONS
-    # A stall at a point that already meets the tolerance is convergence, not failure.
-    status[(status == STALLED) & _converged(state.r)] = CONVERGED
-    residual = state.r.copy()
-    residual[screened] = np.inf
+    if any_stalled:  # a stall at a point that already meets the tolerance is convergence, not failure
+        status[(status == STALLED) & _converged(state.r)] = CONVERGED
+    residual = state.r  # the state's own array, no longer needed by it
+    if np.count_nonzero(screened):
+        residual[screened] = np.inf
     return SpiralBatch(status, nit, residual, state.starts[:, :3], state.p[:, :4], state.p[:, 4])
 
 
@@ -257,7 +260,8 @@ class _NewtonState:
             p_try = self.p + dp
             S_try = p_try[:, 4]
             positive = S_try > min_S
-            np.maximum(S_try, min_S, out=S_try)  # a row that is not positive is not taken anyway
+            if np.count_nonzero(positive) < len(positive):  # such a row is not taken anyway
+                np.maximum(S_try, min_S, out=S_try)
             r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
             phi_try = _merit(r_try, self.weights)
             accept = pending & positive

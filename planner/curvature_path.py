@@ -49,20 +49,18 @@ def theta_coeffs(theta0, coeffs):
 
 @lru_cache(maxsize=16)
 def _tables(n1: int):
-    """Constants for n + 1 coefficients: u_i^(k+1) (k = 0 .. n) at the N nodes and at u = 1, as
-    (n+1, N+1), so theta at the nodes and at the end is one matrix product; w_i u_i^j (j = 0 ..
-    n+1) as (N+1, n+2) with a zero row for u = 1, so the moments sum_i w_i u_i^j g_i are one
-    product (the first table holds u_i^(k+1) / (k+1), the integral of u^k, instead); powers
-    0 .. n+2; 1/(k+1) for k = 1 .. n; columns (1, k), so that (c_k S^k) @ them = (kappa(S),
-    S kappa'(S)); and -1/(k+1), +1/(k+1) for k = 1 .. n, the signs and factors of
-    d(x, y)/d c_k."""
+    """Constants for n + 1 coefficients, u in [0, 1] at the N nodes and at u = 1:
+    u_i^(k+1) / (k+1), the integral of u^k (k = 0 .. n), as (n+1, N+1), so theta at the nodes
+    and at the end is one matrix product; w_i u_i^j / max(j, 1) (j = 0 .. n+1) as (N+1, n+2)
+    with a zero row for u = 1, so the moments of cos and sin theta are one product (divided by
+    j = k+1, as d(x, y)/d c_k need them); powers 0 .. n+2; 1/(k+1) for k = 1 .. n; and columns
+    (1, k), so that (c_k S^k) @ them = (kappa(S), S kappa'(S))."""
     u = np.append(GL_U, 1.0)
     u_pow = u[None, :] ** np.arange(n1 + 1)[:, None]
-    w_u_pow = (u_pow * np.append(GL_W, 0.0)).T
+    w_u_pow = (u_pow * np.append(GL_W, 0.0)).T / np.maximum(np.arange(n1 + 1.0), 1.0)
     int_u_pow = u_pow[1:] / np.arange(1.0, n1 + 1)[:, None]
-    inv_kk1 = 1.0 / np.arange(2.0, n1 + 1)
-    return (int_u_pow, w_u_pow, np.arange(n1 + 2.0), inv_kk1,
-            np.column_stack([np.ones(n1), np.arange(n1)]), np.stack([-inv_kk1, inv_kk1])[:, None, :])
+    return (int_u_pow, w_u_pow, np.arange(n1 + 2.0), 1.0 / np.arange(2.0, n1 + 1),
+            np.column_stack([np.ones(n1), np.arange(n1)]))
 
 
 def end_state_and_jacobian(start, coeffs, length):
@@ -76,14 +74,14 @@ def end_state_and_jacobian(start, coeffs, length):
     """
     S = length
     B, n1 = coeffs.shape  # n + 1 coefficients
-    int_u_pow, w_u_pow, powers, inv_kk1, kappa_cols, signed_inv_kk1 = _tables(n1)
+    int_u_pow, w_u_pow, powers, inv_kk1, kappa_cols = _tables(n1)
     S_pow = S[:, None] ** powers  # S^0 .. S^(n+2)
     theta = np.dot(coeffs * S_pow[:, 1 : n1 + 1], int_u_pow)  # theta(S u) - theta0 = sum_k c_k S^(k+1) u^(k+1) / (k+1)
     theta += start[:, 2:3]  # at the nodes, then at u = 1
     trig = np.empty((2, B, theta.shape[1]))
     np.cos(theta, out=trig[0])
     np.sin(theta, out=trig[1])
-    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, -1)  # sum_i w_i u_i^j (cos, sin) theta_i
+    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, -1)  # sum_i w_i u_i^j (cos, sin) theta_i / j
     kappa = np.dot(coeffs * S_pow[:, :n1], kappa_cols)  # kappa(S), S kappa'(S)
     end = np.empty((4, B))
     end[:2] = start[:, :2].T + S * mom[:, :, 0]
@@ -93,7 +91,8 @@ def end_state_and_jacobian(start, coeffs, length):
     J = np.empty((4, B, n1))
     # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds and
     # d y(S)/d c_k = +int cos(theta) s^(k+1)/(k+1) ds
-    J[:2, :, :-1] = S_pow[:, 3 : n1 + 2] * signed_inv_kk1 * mom[::-1, :, 2:]
+    J[:2, :, :-1] = S_pow[:, 3 : n1 + 2] * mom[::-1, :, 2:]
+    np.negative(J[0, :, :-1], out=J[0, :, :-1])
     J[2, :, :-1] = S_pow[:, 2 : n1 + 1] * inv_kk1  # S^(k+1) / (k+1)
     J[3, :, :-1] = S_pow[:, 1:n1]
     J[:2, :, -1] = trig[:, :, -1]  # (cos, sin) theta(S)

@@ -101,6 +101,7 @@ class SpiralBatch:
 # Constants of the inner loops as 0-d arrays: numpy combines an array with one of these in about
 # half the time it takes with a Python float (which it must first convert).
 _PI, _TWO_PI, _QUARTER, _HALF, _ARMIJO = (np.array(v) for v in (np.pi, 2 * np.pi, 0.25, 0.5, 2e-4))
+_ONE, _TWO, _FIVE, _NANO = np.array(1.0), np.array(2.0), np.array(5.0), np.array(1e-9)
 
 
 def wrap_angle(a):
@@ -123,13 +124,13 @@ def initial_guess(start: np.ndarray, goal: np.ndarray):
     dx, dy = delta[:, 0], delta[:, 1]
     d = np.hypot(dx, dy)
     dtheta = wrap_angle(delta[:, 2])
-    S = d * (dtheta**2 / 5 + 1) + 2 * np.abs(dtheta) / 5
+    S = d * (dtheta**2 / _FIVE + _ONE) + _TWO * np.abs(dtheta) / _FIVE
     k0 = start[:, 3]
     psi0 = wrap_angle(start[:, 2] - np.arctan2(dy, dx))  # start heading relative to the chord
     rhs = np.empty((len(S), 3))
     rhs[:, 0] = delta[:, 3]  # kT - k0
     rhs[:, 1] = dtheta / S - k0
-    rhs[:, 2] = -psi0 / S - k0 / 2
+    rhs[:, 2] = -psi0 / S - k0 / _TWO
     coeffs = np.empty((len(S), 4))
     coeffs[:, 0] = k0
     coeffs[:, 1:] = np.dot(rhs, _GUESS_INVERSE.T) / S[:, None] ** _GUESS_POWERS
@@ -293,7 +294,7 @@ def _screen(starts, goals):
     finite = np.logical_and.reduce(np.isfinite(starts) & np.isfinite(goals), axis=1)
     chord = np.hypot(goals[:, 0] - starts[:, 0], goals[:, 1] - starts[:, 1])
     scale = np.maximum.reduce(np.abs(starts[:, :2]), axis=1)  # NaN where not finite
-    coincident = chord <= 1e-9 * np.maximum(1.0, scale)
+    coincident = chord <= _NANO * np.maximum(_ONE, scale)
     coincident &= finite
     if np.count_nonzero(coincident) or np.count_nonzero(finite) < len(finite):
         status[~finite] = NOT_FINITE

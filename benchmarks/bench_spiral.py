@@ -3,20 +3,33 @@
 The paper's query: start (60, 60, pi/4, 0.008), target (130, 160, 0.008), 61 arrival headings
 theta_T in [-0.2, 1.0]. Baselines: scipy.optimize.root (hybr) on the same residual and analytic
 Jacobian from the same initial guess; and the way common open implementations do it: a forward
-Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Prints a table; not a test.
+Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Also: the fan's exact curvature
+bounds batched against one polynomial at a time, and `sting-sim spiral --batch` timed from outside
+(a 4000-entry batch minus a 2000-entry one, so start-up and imports cancel). Prints a table; not a
+test.
 
     python benchmarks/bench_spiral.py [--repeats N]
 """
 
 import argparse
+import json
 import math
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-import numpy as np
-from scipy.optimize import root
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # time this checkout, whichever sting-sim is installed
 
-from planner.spiral import _residual, initial_guess, solve_cubic, solve_cubic_batch
+import numpy as np  # noqa: E402
+from scipy.optimize import root  # noqa: E402
+
+from planner.curvature_path import curvature_bounds_batch, polyder, polyval  # noqa: E402
+from planner.spiral import _residual, initial_guess, solve_cubic, solve_cubic_arrays, solve_cubic_batch  # noqa: E402
 
 START = np.array([60.0, 60.0, math.pi / 4, 0.008])
 THETAS = np.linspace(-0.2, 1.0, 61)
@@ -77,6 +90,36 @@ def solve_euler_fd(goal, tol=1e-6, max_iter=30):
     return False, p
 
 
+def max_abs_polyroots(poly, length):
+    """The per-candidate bound as it was: numpy's polyroots of p', one polynomial at a time."""
+    candidates = [0.0, length]
+    roots = np.polynomial.polynomial.polyroots(np.trim_zeros(polyder(poly), "b"))
+    real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
+    candidates.extend(real[(real > 0) & (real < length)])
+    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
+
+
+def batch_cli_us_per_solve(small=2000, large=4000, repeats=3):
+    """`sting-sim spiral --batch` from outside: (time of `large` entries - time of `small`) /
+    (large - small), the best of `repeats` runs of each, interleaved. Returns microseconds."""
+    rng = np.random.default_rng(0)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    best = {small: math.inf, large: math.inf}
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in best:
+            entries = [{"start": START.tolist(), "goal": [130.0, 160.0, float(t), 0.008]}
+                       for t in rng.uniform(-0.2, 1.0, size)]
+            Path(tmp, f"in{size}.json").write_text(json.dumps(entries))
+        for _ in range(repeats):
+            for size in best:
+                cmd = [sys.executable, "-m", "sting_sim.cli", "spiral", "--batch", f"{tmp}/in{size}.json",
+                       "--out", f"{tmp}/out{size}.json"]
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, env=env)
+                best[size] = min(best[size], time.perf_counter() - t0)
+    return (best[large] - best[small]) / (large - small) * 1e6
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
@@ -100,6 +143,14 @@ def main():
     exact_end = _residual(START[None], one_goal[None], np.array([[START[3], *e_p[:3]]]), e_p[3:])[0][0]
     euler_err = np.hypot(exact_end[0], exact_end[1])
 
+    fan_batch = solve_cubic_arrays(starts, GOALS)
+    coeffs, lengths = fan_batch.coeffs, fan_batch.length
+    bounds_batched = median_time(lambda: curvature_bounds_batch(coeffs, lengths), n)
+    bounds_paths = median_time(lambda: [r.curvature_bounds() for r in results], max(3, n // 5))
+    bounds_polyroots = median_time(lambda: [(max_abs_polyroots(c, L), max_abs_polyroots(polyder(c), L))
+                                            for c, L in zip(coeffs, lengths)], max(3, n // 5))
+    cli_us = batch_cli_us_per_solve()
+
     rows = [
         ("sting-sim batched fan (61), per solve", fan, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm"),
         ("sting-sim single solve", single, "same solver, batch of one"),
@@ -111,6 +162,12 @@ def main():
     for name, t, note in rows:
         print(f"{name:44s} {t * 1e6:9.1f} us   {note}")
     print()
+    print(f"{'exact curvature bounds of the fan (61)':44s} {'median time':>12s}")
+    print(f"{'  curvature_bounds_batch, whole fan':44s} {bounds_batched * 1e6:9.1f} us")
+    print(f"{'  path.curvature_bounds() per candidate':44s} {bounds_paths * 1e6:9.1f} us")
+    print(f"{'  numpy polyroots per candidate (before)':44s} {bounds_polyroots * 1e6:9.1f} us")
+    print()
+    print(f"goal <= 50 us per solve, spiral --batch: {cli_us:.1f} us (from outside: 4000 entries minus 2000)")
     print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
     print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
     print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched, {scipy_t / single:.1f}x single (goal >= 50x)")

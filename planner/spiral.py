@@ -92,10 +92,10 @@ class SpiralBatch:
         return curvature_bounds_batch(self.coeffs, self.length)
 
     def results(self) -> list["SpiralResult"]:
-        starts, lengths = self.starts.tolist(), self.length.tolist()
-        return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, self.residual[i],
-                             CurvaturePath(tuple(starts[i]), self.coeffs[i], lengths[i]))
-                for i, (st, it) in enumerate(zip(self.status.tolist(), self.nit.tolist()))]
+        """One SpiralResult per row (its arrays are views of the batch's rows)."""
+        return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, r, CurvaturePath(tuple(start), c, S))
+                for st, it, r, start, c, S in zip(self.status.tolist(), self.nit.tolist(), self.residual,
+                                                  self.starts.tolist(), self.coeffs, self.length.tolist())]
 
 
 # Constants of the inner loops as 0-d arrays: numpy combines an array with one of these in about
@@ -283,7 +283,10 @@ class _NewtonState:
         if n == len(rows):
             self.p, self.r, self.J, self.phi = p, r, J, phi
         elif n:
-            self.p[rows], self.r[rows], self.J[rows], self.phi[rows] = p[rows], r[rows], J[rows], phi[rows]
+            np.copyto(self.p, p, where=rows[:, None])
+            np.copyto(self.r, r, where=rows[:, None])
+            np.copyto(self.J, J, where=rows[:, None, None])
+            np.copyto(self.phi, phi, where=rows)
 
 
 def _screen(starts, goals):

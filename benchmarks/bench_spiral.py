@@ -99,25 +99,31 @@ def max_abs_polyroots(poly, length):
     return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
 
 
-def batch_cli_us_per_solve(small=2000, large=4000, repeats=3):
+def batch_cli_us_per_solve(small=2000, large=4000, repeats=5):
     """`sting-sim spiral --batch` from outside: (time of `large` entries - time of `small`) /
-    (large - small), the best of `repeats` runs of each, interleaved. Returns microseconds."""
+    (large - small), the best of `repeats` runs of each, interleaved, so start-up and imports
+    cancel. Returns (wall-clock, CPU) microseconds per solve; the CPU time of the child (user +
+    system) is the steadier of the two on a shared machine."""
     rng = np.random.default_rng(0)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    best = {small: math.inf, large: math.inf}
+    wall, cpu = {small: math.inf, large: math.inf}, {small: math.inf, large: math.inf}
     with tempfile.TemporaryDirectory() as tmp:
-        for size in best:
+        for size in wall:
             entries = [{"start": START.tolist(), "goal": [130.0, 160.0, float(t), 0.008]}
                        for t in rng.uniform(-0.2, 1.0, size)]
             Path(tmp, f"in{size}.json").write_text(json.dumps(entries))
         for _ in range(repeats):
-            for size in best:
+            for size in wall:
                 cmd = [sys.executable, "-m", "sting_sim.cli", "spiral", "--batch", f"{tmp}/in{size}.json",
                        "--out", f"{tmp}/out{size}.json"]
                 t0 = time.perf_counter()
-                subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, env=env)
-                best[size] = min(best[size], time.perf_counter() - t0)
-    return (best[large] - best[small]) / (large - small) * 1e6
+                child = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+                _, code, usage = os.wait4(child.pid, 0)
+                wall[size] = min(wall[size], time.perf_counter() - t0)
+                cpu[size] = min(cpu[size], usage.ru_utime + usage.ru_stime)
+                child.returncode = code  # reaped by wait4
+                assert code == 0, cmd
+    return tuple((t[large] - t[small]) / (large - small) * 1e6 for t in (wall, cpu))
 
 
 def main():
@@ -167,7 +173,8 @@ def main():
     print(f"{'  path.curvature_bounds() per candidate':44s} {bounds_paths * 1e6:9.1f} us")
     print(f"{'  numpy polyroots per candidate (before)':44s} {bounds_polyroots * 1e6:9.1f} us")
     print()
-    print(f"goal <= 50 us per solve, spiral --batch: {cli_us:.1f} us (from outside: 4000 entries minus 2000)")
+    print(f"goal <= 50 us per solve, spiral --batch: {cli_us[0]:.1f} us wall-clock, {cli_us[1]:.1f} us CPU "
+          "(from outside: 4000 entries minus 2000)")
     print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
     print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
     print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched, {scipy_t / single:.1f}x single (goal >= 50x)")

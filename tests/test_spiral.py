@@ -7,7 +7,8 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from planner.curvature_path import CurvaturePath, curvature_bounds_batch, polyder, polyval
-from planner.spiral import (COINCIDENT, NOT_FINITE, solve_cubic, solve_cubic_batch, wrap_angle)
+from planner.spiral import (COINCIDENT, NOT_FINITE, solve_cubic, solve_cubic_arrays, solve_cubic_batch,
+                            wrap_angle)
 
 PAPER_START = (60.0, 60.0, np.pi / 4, 0.008)
 
@@ -54,6 +55,19 @@ def test_batch_and_single_solves_agree():
         single = solve_cubic(starts[i], goals[i])
         assert np.allclose(single.coeffs, batch[i].coeffs, rtol=1e-9, atol=1e-15)
         assert single.length == pytest.approx(batch[i].length, rel=1e-12)
+
+
+def test_the_batch_as_arrays_is_the_list_of_results():
+    starts, goals = paper_fan(7)
+    goals[3, :2] = starts[3, :2]  # one coincident problem in the batch
+    batch = solve_cubic_arrays(starts, goals)
+    results = solve_cubic_batch(starts, goals)
+    assert batch.success.tolist() == [r.success for r in results] == [True] * 3 + [False] + [True] * 3
+    assert batch.status[3] == COINCIDENT and np.all(batch.residual[3] == np.inf)
+    for i, r in enumerate(results):
+        assert np.array_equal(batch.coeffs[i], r.coeffs) and batch.length[i] == r.length and batch.nit[i] == r.nit
+    max_k, max_dk = batch.curvature_bounds()
+    assert list(zip(max_k, max_dk)) == [r.curvature_bounds() for r in results]
 
 
 def test_the_papers_fixed_gain_update_also_converges():

@@ -5,7 +5,8 @@ theta_T in [-0.2, 1.0]. Baselines: scipy.optimize.root (hybr) on the same residu
 Jacobian from the same initial guess; and the way common open implementations do it: a forward
 Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Also: the fan's exact curvature
 bounds batched against one polynomial at a time, and `sting-sim spiral --batch` timed from outside
-(a 4000-entry batch minus a 2000-entry one, so start-up and imports cancel). Prints a table; not a
+(a 10000-entry batch minus a 2000-entry one, so start-up and imports cancel; a smaller difference
+drowns in the noise of a shared machine). Prints a table; not a
 test.
 
     python benchmarks/bench_spiral.py [--repeats N]
@@ -99,7 +100,7 @@ def max_abs_polyroots(poly, length):
     return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
 
 
-def batch_cli_us_per_solve(small=2000, large=4000, repeats=5):
+def batch_cli_us_per_solve(small=2000, large=10000, repeats=3):
     """`sting-sim spiral --batch` from outside: (time of `large` entries - time of `small`) /
     (large - small), the best of `repeats` runs of each, interleaved, so start-up and imports
     cancel. Returns (wall-clock, CPU) microseconds per solve; the CPU time of the child (user +
@@ -135,6 +136,7 @@ def main():
     solve_cubic_batch(starts, GOALS)  # warm up caches
 
     fan = median_time(lambda: solve_cubic_batch(starts, GOALS), n) / 61
+    fan_arrays = median_time(lambda: solve_cubic_arrays(starts, GOALS), n) / 61
     single = median_time(lambda: solve_cubic(START, one_goal), n * 5)
     scipy_t = median_time(lambda: [solve_scipy_root(g) for g in GOALS], max(3, n // 5)) / 61
     scipy_jac_t = median_time(lambda: [solve_scipy_root(g, True) for g in GOALS], max(3, n // 5)) / 61
@@ -159,6 +161,7 @@ def main():
 
     rows = [
         ("sting-sim batched fan (61), per solve", fan, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm"),
+        ("  ... as arrays (solve_cubic_arrays)", fan_arrays, "the same solve without 61 result objects"),
         ("sting-sim single solve", single, "same solver, batch of one"),
         ("scipy.optimize.root (hybr), per solve", scipy_t, f"own FD Jacobian, worst |dx,dy| {scipy_worst:.1e} mm"),
         ("scipy root + our analytic Jacobian", scipy_jac_t, f"worst |dx,dy| {scipy_jac_worst:.1e} mm"),
@@ -174,10 +177,11 @@ def main():
     print(f"{'  numpy polyroots per candidate (before)':44s} {bounds_polyroots * 1e6:9.1f} us")
     print()
     print(f"goal <= 50 us per solve, spiral --batch: {cli_us[0]:.1f} us wall-clock, {cli_us[1]:.1f} us CPU "
-          "(from outside: 4000 entries minus 2000)")
+          "(from outside: 10000 entries minus 2000)")
     print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
     print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
-    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched, {scipy_t / single:.1f}x single (goal >= 50x)")
+    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched ({scipy_t / fan_arrays:.0f}x as arrays), "
+          f"{scipy_t / single:.1f}x single (goal >= 50x)")
     print(f"  ... when scipy is given our Jacobian: {scipy_jac_t / fan:.0f}x batched, {scipy_jac_t / single:.1f}x single")
     print(f"speed-up over Euler + finite diffs:     {euler_t / fan:.0f}x batched, {euler_t / single:.0f}x single")
 

@@ -252,7 +252,7 @@ class _NewtonState:
         merit, or the fixed paper gain. Returns the mask of active problems no step improved.
         dp (zero for inactive problems) is scaled in place to the step being tried, mu dp."""
         pending = active.copy()
-        mu = active * np.array(1.0 if gain is None else float(gain))
+        mu = active * (_ONE if gain is None else np.array(float(gain)))
         if gain is not None:
             dp *= gain
         min_S = _QUARTER * self.S

@@ -98,10 +98,16 @@ class SpiralBatch:
                                                   self.starts.tolist(), self.coeffs, self.length.tolist())]
 
 
-# Constants of the inner loops as 0-d arrays: numpy combines an array with one of these in about
-# half the time it takes with a Python float (which it must first convert).
-_PI, _TWO_PI, _QUARTER, _HALF, _ARMIJO = (np.array(v) for v in (np.pi, 2 * np.pi, 0.25, 0.5, 2e-4))
-_ONE, _TWO, _FIVE, _NANO = np.array(1.0), np.array(2.0), np.array(5.0), np.array(1e-9)
+def _constant(value: float) -> np.ndarray:
+    """A read-only 0-d array: numpy combines an array with one in about half the time it takes
+    with a Python float (which it must first convert), which counts in the inner loops."""
+    c = np.array(value)
+    c.flags.writeable = False
+    return c
+
+
+_PI, _TWO_PI, _QUARTER, _HALF, _ARMIJO = map(_constant, (np.pi, 2 * np.pi, 0.25, 0.5, 2e-4))
+_ONE, _TWO, _FIVE, _NANO = map(_constant, (1.0, 2.0, 5.0, 1e-9))
 
 
 def wrap_angle(a):

@@ -46,6 +46,17 @@ def median_time(fn, repeats):
     return statistics.median(times)
 
 
+def interleaved_medians(fns, rounds):
+    """Median time of each of `fns`, called in turn `rounds` times."""
+    times = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, t in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in times]
+
+
 def solve_scipy_root(goal, analytic_jacobian=False):
     """scipy.optimize.root (hybr) on the same residual from the same initial guess; with its own
     finite-difference Jacobian by default, or given sting-sim's analytic one."""
@@ -135,11 +146,16 @@ def main():
     one_goal = GOALS[30]
     solve_cubic_batch(starts, GOALS)  # warm up caches
 
-    fan = median_time(lambda: solve_cubic_batch(starts, GOALS), n) / 61
-    fan_arrays = median_time(lambda: solve_cubic_arrays(starts, GOALS), n) / 61
-    single = median_time(lambda: solve_cubic(START, one_goal), n * 5)
-    scipy_t = median_time(lambda: [solve_scipy_root(g) for g in GOALS], max(3, n // 5)) / 61
-    scipy_jac_t = median_time(lambda: [solve_scipy_root(g, True) for g in GOALS], max(3, n // 5)) / 61
+    # Interleaved rounds, so that a shared machine's changing load falls on all of them alike.
+    fan, fan_arrays, single, scipy_t, scipy_jac_t = interleaved_medians([
+        lambda: solve_cubic_batch(starts, GOALS),
+        lambda: solve_cubic_arrays(starts, GOALS),
+        lambda: [solve_cubic(START, one_goal) for _ in range(5)],
+        lambda: [solve_scipy_root(g) for g in GOALS[::6]],
+        lambda: [solve_scipy_root(g, True) for g in GOALS[::6]],
+    ], n)
+    fan, fan_arrays, single = fan / 61, fan_arrays / 61, single / 5
+    scipy_t, scipy_jac_t = scipy_t / len(GOALS[::6]), scipy_jac_t / len(GOALS[::6])
     euler_t = median_time(lambda: [solve_euler_fd(g) for g in GOALS[::10]], 3) / len(GOALS[::10])
 
     results = solve_cubic_batch(starts, GOALS)

@@ -3,20 +3,34 @@
 The paper's query: start (60, 60, pi/4, 0.008), target (130, 160, 0.008), 61 arrival headings
 theta_T in [-0.2, 1.0]. Baselines: scipy.optimize.root (hybr) on the same residual and analytic
 Jacobian from the same initial guess; and the way common open implementations do it: a forward
-Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Prints a table; not a test.
+Euler rollout at 0.1 mm steps with a finite-difference Jacobian. Also: the fan's exact curvature
+bounds batched against one polynomial at a time, and `sting-sim spiral --batch` timed from outside
+(a 10000-entry batch minus a 2000-entry one, so start-up and imports cancel; a smaller difference
+drowns in the noise of a shared machine). Prints a table; not a
+test.
 
     python benchmarks/bench_spiral.py [--repeats N]
 """
 
 import argparse
+import json
 import math
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-import numpy as np
-from scipy.optimize import root
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # time this checkout, whichever sting-sim is installed
 
-from planner.spiral import _residual, initial_guess, solve_cubic, solve_cubic_batch
+import numpy as np  # noqa: E402
+from scipy.optimize import root  # noqa: E402
+
+from planner.curvature_path import curvature_bounds_batch, polyder, polyval  # noqa: E402
+from planner.spiral import _residual, initial_guess, solve_cubic, solve_cubic_arrays, solve_cubic_batch  # noqa: E402
 
 START = np.array([60.0, 60.0, math.pi / 4, 0.008])
 THETAS = np.linspace(-0.2, 1.0, 61)
@@ -30,6 +44,17 @@ def median_time(fn, repeats):
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def interleaved_medians(fns, rounds):
+    """Median time of each of `fns`, called in turn `rounds` times."""
+    times = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, t in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in times]
 
 
 def solve_scipy_root(goal, analytic_jacobian=False):
@@ -77,6 +102,42 @@ def solve_euler_fd(goal, tol=1e-6, max_iter=30):
     return False, p
 
 
+def max_abs_polyroots(poly, length):
+    """The per-candidate bound as it was: numpy's polyroots of p', one polynomial at a time."""
+    candidates = [0.0, length]
+    roots = np.polynomial.polynomial.polyroots(np.trim_zeros(polyder(poly), "b"))
+    real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
+    candidates.extend(real[(real > 0) & (real < length)])
+    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
+
+
+def batch_cli_us_per_solve(small=2000, large=10000, repeats=3):
+    """`sting-sim spiral --batch` from outside: (time of `large` entries - time of `small`) /
+    (large - small), the best of `repeats` runs of each, interleaved, so start-up and imports
+    cancel. Returns (wall-clock, CPU) microseconds per solve; the CPU time of the child (user +
+    system) is the steadier of the two on a shared machine."""
+    rng = np.random.default_rng(0)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    wall, cpu = {small: math.inf, large: math.inf}, {small: math.inf, large: math.inf}
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in wall:
+            entries = [{"start": START.tolist(), "goal": [130.0, 160.0, float(t), 0.008]}
+                       for t in rng.uniform(-0.2, 1.0, size)]
+            Path(tmp, f"in{size}.json").write_text(json.dumps(entries))
+        for _ in range(repeats):
+            for size in wall:
+                cmd = [sys.executable, "-m", "sting_sim.cli", "spiral", "--batch", f"{tmp}/in{size}.json",
+                       "--out", f"{tmp}/out{size}.json"]
+                t0 = time.perf_counter()
+                child = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+                _, code, usage = os.wait4(child.pid, 0)
+                wall[size] = min(wall[size], time.perf_counter() - t0)
+                cpu[size] = min(cpu[size], usage.ru_utime + usage.ru_stime)
+                child.returncode = code  # reaped by wait4
+                assert code == 0, cmd
+    return tuple((t[large] - t[small]) / (large - small) * 1e6 for t in (wall, cpu))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
@@ -85,10 +146,16 @@ def main():
     one_goal = GOALS[30]
     solve_cubic_batch(starts, GOALS)  # warm up caches
 
-    fan = median_time(lambda: solve_cubic_batch(starts, GOALS), n) / 61
-    single = median_time(lambda: solve_cubic(START, one_goal), n * 5)
-    scipy_t = median_time(lambda: [solve_scipy_root(g) for g in GOALS], max(3, n // 5)) / 61
-    scipy_jac_t = median_time(lambda: [solve_scipy_root(g, True) for g in GOALS], max(3, n // 5)) / 61
+    # Interleaved rounds, so that a shared machine's changing load falls on all of them alike.
+    fan, fan_arrays, single, scipy_t, scipy_jac_t = interleaved_medians([
+        lambda: solve_cubic_batch(starts, GOALS),
+        lambda: solve_cubic_arrays(starts, GOALS),
+        lambda: [solve_cubic(START, one_goal) for _ in range(5)],
+        lambda: [solve_scipy_root(g) for g in GOALS[::6]],
+        lambda: [solve_scipy_root(g, True) for g in GOALS[::6]],
+    ], n)
+    fan, fan_arrays, single = fan / 61, fan_arrays / 61, single / 5
+    scipy_t, scipy_jac_t = scipy_t / len(GOALS[::6]), scipy_jac_t / len(GOALS[::6])
     euler_t = median_time(lambda: [solve_euler_fd(g) for g in GOALS[::10]], 3) / len(GOALS[::10])
 
     results = solve_cubic_batch(starts, GOALS)
@@ -100,8 +167,17 @@ def main():
     exact_end = _residual(START[None], one_goal[None], np.array([[START[3], *e_p[:3]]]), e_p[3:])[0][0]
     euler_err = np.hypot(exact_end[0], exact_end[1])
 
+    fan_batch = solve_cubic_arrays(starts, GOALS)
+    coeffs, lengths = fan_batch.coeffs, fan_batch.length
+    bounds_batched = median_time(lambda: curvature_bounds_batch(coeffs, lengths), n)
+    bounds_paths = median_time(lambda: [r.curvature_bounds() for r in results], max(3, n // 5))
+    bounds_polyroots = median_time(lambda: [(max_abs_polyroots(c, L), max_abs_polyroots(polyder(c), L))
+                                            for c, L in zip(coeffs, lengths)], max(3, n // 5))
+    cli_us = batch_cli_us_per_solve()
+
     rows = [
         ("sting-sim batched fan (61), per solve", fan, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm"),
+        ("  ... as arrays (solve_cubic_arrays)", fan_arrays, "the same solve without 61 result objects"),
         ("sting-sim single solve", single, "same solver, batch of one"),
         ("scipy.optimize.root (hybr), per solve", scipy_t, f"own FD Jacobian, worst |dx,dy| {scipy_worst:.1e} mm"),
         ("scipy root + our analytic Jacobian", scipy_jac_t, f"worst |dx,dy| {scipy_jac_worst:.1e} mm"),
@@ -111,9 +187,17 @@ def main():
     for name, t, note in rows:
         print(f"{name:44s} {t * 1e6:9.1f} us   {note}")
     print()
+    print(f"{'exact curvature bounds of the fan (61)':44s} {'median time':>12s}")
+    print(f"{'  curvature_bounds_batch, whole fan':44s} {bounds_batched * 1e6:9.1f} us")
+    print(f"{'  path.curvature_bounds() per candidate':44s} {bounds_paths * 1e6:9.1f} us")
+    print(f"{'  numpy polyroots per candidate (before)':44s} {bounds_polyroots * 1e6:9.1f} us")
+    print()
+    print(f"goal <= 50 us per solve, spiral --batch: {cli_us[0]:.1f} us wall-clock, {cli_us[1]:.1f} us CPU "
+          "(from outside: 10000 entries minus 2000)")
     print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
     print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
-    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched, {scipy_t / single:.1f}x single (goal >= 50x)")
+    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched ({scipy_t / fan_arrays:.0f}x as arrays), "
+          f"{scipy_t / single:.1f}x single (goal >= 50x)")
     print(f"  ... when scipy is given our Jacobian: {scipy_jac_t / fan:.0f}x batched, {scipy_jac_t / single:.1f}x single")
     print(f"speed-up over Euler + finite diffs:     {euler_t / fan:.0f}x batched, {euler_t / single:.0f}x single")
 

@@ -49,47 +49,56 @@ def theta_coeffs(theta0, coeffs):
 
 @lru_cache(maxsize=16)
 def _tables(n1: int):
-    """Constants for n + 1 coefficients: u_i^j at the nodes (j = 1 .. n+1) as (n+1, N); w_i u_i^j
-    (j = 0 .. n+1) as (N, n+2), so a moment sum_i w_i u_i^j g_i is one matrix product; powers
-    0 .. n+2; 1/(k+1) for k = 0 .. n; and the free-coefficient indices k = 1 .. n."""
-    u_pow = GL_U[None, :] ** np.arange(n1 + 1)[:, None]
-    kk = np.arange(1, n1)
-    return u_pow[1:], (u_pow * GL_W).T, np.arange(n1 + 2), 1.0 / np.arange(1, n1 + 1), kk, 1.0 / (kk + 1)
+    """Constants for n + 1 coefficients, u in [0, 1] at the N nodes and at u = 1:
+    u_i^(k+1) / (k+1), the integral of u^k (k = 0 .. n), as (n+1, N+1), so theta at the nodes
+    and at the end is one matrix product; w_i u_i^j / max(j, 1) (j = 0 .. n+1) as (N+1, n+2)
+    with a zero row for u = 1, so the moments of cos and sin theta are one product (divided by
+    j = k+1, as d(x, y)/d c_k need them); powers 0 .. n+2; 1/(k+1) for k = 1 .. n; and columns
+    (1, k), so that (c_k S^k) @ them = (kappa(S), S kappa'(S))."""
+    u = np.append(GL_U, 1.0)
+    u_pow = u[None, :] ** np.arange(n1 + 1)[:, None]
+    w_u_pow = (u_pow * np.append(GL_W, 0.0)).T / np.maximum(np.arange(n1 + 1.0), 1.0)
+    int_u_pow = u_pow[1:] / np.arange(1.0, n1 + 1)[:, None]
+    return (int_u_pow, w_u_pow, np.arange(n1 + 2.0), 1.0 / np.arange(2.0, n1 + 1),
+            np.column_stack([np.ones(n1), np.arange(n1)]))
 
 
 def end_state_and_jacobian(start, coeffs, length):
     """End state (x, y, theta, kappa)(S) and its Jacobian w.r.t. p = [coeffs[1:], S].
 
     start: (B, 3) poses (x0, y0, theta0); coeffs: (B, n+1), coeffs[:, 0] = kappa0 is held fixed;
-    length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1). Integrals use the substitution
-    s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i u_i^m g(S u_i).
+    length: (B,) S [mm]. Returns end (B, 4) and J (B, 4, n+1) (views of arrays stored component
+    first). Integrals use the substitution s = S u, so int_0^S g(s) s^m ds = S^(m+1) sum_i w_i
+    u_i^m g(S u_i). Written for a few problems as much as for many: every line is one or two
+    numpy calls on the whole batch.
     """
     S = length
     B, n1 = coeffs.shape  # n + 1 coefficients
-    u_pow, w_u_pow, powers, inv_k1, kk, inv_kk1 = _tables(n1)
+    int_u_pow, w_u_pow, powers, inv_kk1, kappa_cols = _tables(n1)
     S_pow = S[:, None] ** powers  # S^0 .. S^(n+2)
-    m = coeffs * S_pow[:, 1 : n1 + 1] * inv_k1  # theta(S u) - theta0 = sum_k m_k u^(k+1)
-    theta_nodes = start[:, 2:3] + m @ u_pow
-    mom_c = np.cos(theta_nodes) @ w_u_pow  # sum_i w_i u_i^j cos theta_i, j = 0 .. n+1
-    mom_s = np.sin(theta_nodes) @ w_u_pow
-    end = np.empty((B, 4))
-    end[:, 0] = start[:, 0] + S * mom_c[:, 0]
-    end[:, 1] = start[:, 1] + S * mom_s[:, 0]
-    end[:, 2] = start[:, 2] + m.sum(axis=1)
-    end[:, 3] = np.einsum("ij,ij->i", coeffs, S_pow[:, :n1])
+    theta = np.dot(coeffs * S_pow[:, 1 : n1 + 1], int_u_pow)  # theta(S u) - theta0 = sum_k c_k S^(k+1) u^(k+1) / (k+1)
+    theta += start[:, 2:3]  # at the nodes, then at u = 1
+    trig = np.empty((2, B, theta.shape[1]))
+    np.cos(theta, out=trig[0])
+    np.sin(theta, out=trig[1])
+    mom = np.dot(trig.reshape(2 * B, -1), w_u_pow).reshape(2, B, -1)  # sum_i w_i u_i^j (cos, sin) theta_i / j
+    kappa = np.dot(coeffs * S_pow[:, :n1], kappa_cols)  # kappa(S), S kappa'(S)
+    end = np.empty((4, B))
+    end[:2] = start[:, :2].T + S * mom[:, :, 0]
+    end[2] = theta[:, -1]
+    end[3] = kappa[:, 0]
 
-    J = np.empty((B, 4, n1))
-    # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds
-    scale = S_pow[:, 3 : n1 + 2] * inv_kk1
-    J[:, 0, :-1] = -scale * mom_s[:, 2:]
-    J[:, 1, :-1] = scale * mom_c[:, 2:]
-    J[:, 2, :-1] = S_pow[:, 2 : n1 + 1] * inv_kk1
-    J[:, 3, :-1] = S_pow[:, 1:n1]
-    J[:, 0, -1] = np.cos(end[:, 2])
-    J[:, 1, -1] = np.sin(end[:, 2])
-    J[:, 2, -1] = end[:, 3]
-    J[:, 3, -1] = np.einsum("ij,ij->i", coeffs[:, 1:] * kk, S_pow[:, : n1 - 1])
-    return end, J
+    J = np.empty((4, B, n1))
+    # d theta(s)/d c_k = s^(k+1)/(k+1), so d x(S)/d c_k = -int sin(theta) s^(k+1)/(k+1) ds and
+    # d y(S)/d c_k = +int cos(theta) s^(k+1)/(k+1) ds
+    J[:2, :, :-1] = S_pow[:, 3 : n1 + 2] * mom[::-1, :, 2:]
+    np.negative(J[0, :, :-1], out=J[0, :, :-1])
+    J[2, :, :-1] = S_pow[:, 2 : n1 + 1] * inv_kk1  # S^(k+1) / (k+1)
+    J[3, :, :-1] = S_pow[:, 1:n1]
+    J[:2, :, -1] = trig[:, :, -1]  # (cos, sin) theta(S)
+    J[2, :, -1] = kappa[:, 0]
+    J[3, :, -1] = kappa[:, 1] / S
+    return end.T, J.transpose(1, 0, 2)
 
 
 _GL_NODES = {n: np.polynomial.legendre.leggauss(n) for n in (2, 8)}
@@ -176,15 +185,75 @@ class CurvaturePath:
 
     def curvature_bounds(self) -> tuple[float, float]:
         """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""
-        return (_max_abs_on(self.coeffs, self.length), _max_abs_on(polyder(self.coeffs), self.length))
+        max_k, max_dk = curvature_bounds_batch(np.asarray(self.coeffs, float)[None], np.array([self.length], float))
+        return float(max_k[0]), float(max_dk[0])
 
 
-def _max_abs_on(poly: np.ndarray, length: float) -> float:
-    """max |p(s)| for s in [0, length]: at an end or at a real root of p' inside."""
-    candidates = [0.0, length]
-    deriv = polyder(poly)
-    if np.any(deriv != 0):
-        roots = np.polynomial.polynomial.polyroots(np.trim_zeros(deriv, "b"))
-        real = roots.real[np.abs(roots.imag) <= 1e-9 * max(1.0, length)]
-        candidates.extend(real[(real > 0) & (real < length)])
-    return float(np.max(np.abs(polyval(poly, np.array(candidates)))))
+def curvature_bounds_batch(coeffs, lengths):
+    """Exact (max |kappa| (B,), max |dkappa/ds| (B,)) on [0, S] for B paths at once.
+
+    coeffs: (B, n+1) power basis of kappa(s) [1/mm^(i+1)]; lengths: (B,) S [mm]. Each maximum is
+    taken over the ends and the critical points inside, in closed form up to a quadratic
+    derivative (the cubic's kappa' and kappa''), else batched companion-matrix eigenvalues.
+    """
+    coeffs = np.asarray(coeffs, float)
+    lengths = np.asarray(lengths, float)
+    dkappa = coeffs[:, 1:] * np.arange(1, coeffs.shape[1]) if coeffs.shape[1] > 1 else np.zeros_like(coeffs)
+    return max_abs_on_batch(coeffs, lengths), max_abs_on_batch(dkappa, lengths)
+
+
+def max_abs_on_batch(poly, lengths):
+    """max |p(s)| for s in [0, S], row by row: poly (B, m+1) power basis, lengths (B,) S.
+
+    p is evaluated at s = 0, s = S and s = S clip(Re u_j, 0, 1) for every root u_j of
+    d/du p(S u). Every candidate lies in [0, S], so the result never exceeds the true maximum
+    (beyond the rounding of evaluating p); every real critical point is among them, so it is
+    the maximum, with no tolerance on which roots count as real. Roots are found for p(S u),
+    u in [0, 1], whose coefficients p_k S^k share one scale however long the path.
+    """
+    B, m1 = poly.shape
+    k = np.arange(1, m1)
+    dp_du = poly[:, 1:] * lengths[:, None] ** k * k  # d/du p(S u), power basis in u
+    scale = np.abs(dp_du).max(axis=1, initial=0.0)[:, None]
+    u = _root_real_parts(dp_du / np.where(scale > 0, scale, 1.0))
+    s = np.empty((B, u.shape[1] + 2))
+    s[:, 0] = 0.0
+    s[:, 1] = lengths
+    s[:, 2:] = np.fmin(np.fmax(u, 0.0), 1.0) * lengths[:, None]  # fmax also sends NaN to 0
+    out = np.full(s.shape, poly[:, -1:])  # Horner in s, as polyval does: the ends match it exactly
+    for j in range(m1 - 2, -1, -1):
+        out *= s
+        out += poly[:, j : j + 1]
+    return np.abs(out).max(axis=1)
+
+
+def _root_real_parts(P):
+    """Real parts of the roots of sum_k P[:, k] u^k (rows scaled to max |P| <= 1), (B, m):
+    closed form for m <= 2, batched companion-matrix eigenvalues above. A leading coefficient
+    below eps lowers the degree (on u in [0, 1] that term is below the rounding of the sum). A
+    root that does not exist comes out infinite or NaN; the caller clips it to an end of [0, 1],
+    a candidate anyway."""
+    B, m1 = P.shape
+    m = m1 - 1
+    if m <= 0:
+        return np.zeros((B, 0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if m == 1:
+            return -P[:, :1] / P[:, 1:]
+        if m == 2:  # c + b u + a u^2: the stable quadratic formula, right also for a = 0
+            c, b, a = P[:, 0], P[:, 1], P[:, 2]
+            q = -0.5 * (b + np.copysign(np.sqrt(np.maximum(b * b - 4 * a * c, 0.0)), b))
+            u = np.empty((B, 2))
+            u[:, 0] = q / a  # for b^2 < 4ac this is -b / 2a, the real part of both roots
+            u[:, 1] = c / q
+            return u
+    u = np.zeros((B, m))
+    full = np.abs(P[:, -1]) > np.finfo(float).eps
+    if full.any():
+        comp = np.zeros((int(full.sum()), m, m))
+        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+        comp[:, :, -1] = -P[full, :-1] / P[full, -1:]
+        u[full] = np.linalg.eigvals(comp).real
+    if not full.all():
+        u[~full, :-1] = _root_real_parts(P[~full, :-1])
+    return u

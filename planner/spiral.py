@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.curvature_path import CurvaturePath, end_state_and_jacobian
+from planner.curvature_path import CurvaturePath, curvature_bounds_batch, end_state_and_jacobian
 
 # End-point tolerances, for every solver of the planner: Newton iterates until TOL_*; a polished
 # optimised path is accepted within ACCEPT_* (a little looser, for its longer polynomials).
@@ -68,9 +68,51 @@ class SpiralResult:
         return self.path.curvature_bounds()
 
 
+@dataclass(frozen=True)
+class SpiralBatch:
+    """Outcome of B solves as arrays, row i for problem i: the batched form of SpiralResult, for
+    callers that go on with the whole batch (curvature bounds, records) without a Python loop."""
+
+    status: np.ndarray  # (B,) int, one of the statuses above
+    nit: np.ndarray  # (B,) Newton iterations
+    residual: np.ndarray  # (B, 4) achieved end state minus goal; inf where never solved
+    starts: np.ndarray  # (B, 3) start poses (x0, y0, theta0)
+    coeffs: np.ndarray  # (B, 4) [kappa0, a, b, c]
+    length: np.ndarray  # (B,) S [mm]
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.status == CONVERGED
+
+    def curvature_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (max |kappa|, max |dkappa/ds|) on [0, S] of every row's path, each (B,)."""
+        return curvature_bounds_batch(self.coeffs, self.length)
+
+    def results(self) -> list["SpiralResult"]:
+        """One SpiralResult per row (its arrays are views of the batch's rows)."""
+        return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, r, CurvaturePath(tuple(start), c, S))
+                for st, it, r, start, c, S in zip(self.status.tolist(), self.nit.tolist(), self.residual,
+                                                  self.starts.tolist(), self.coeffs, self.length.tolist())]
+
+
+def _constant(value: float) -> np.ndarray:
+    """A read-only 0-d array: numpy combines an array with one in about half the time it takes
+    with a Python float (which it must first convert), which counts in the inner loops."""
+    c = np.array(value)
+    c.flags.writeable = False
+    return c
+
+
+_PI, _TWO_PI, _QUARTER, _HALF, _ARMIJO = map(_constant, (np.pi, 2 * np.pi, 0.25, 0.5, 2e-4))
+_ONE, _TWO, _FIVE, _NANO = map(_constant, (1.0, 2.0, 5.0, 1e-9))
+
+
 def wrap_angle(a):
     """Angle(s) wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+    return _PI - np.mod(_PI - np.asarray(a, float), _TWO_PI)
 
 
 # The initial guess's three linear conditions, each divided by S, S², S³ to balance them:
@@ -84,45 +126,62 @@ def initial_guess(start: np.ndarray, goal: np.ndarray):
     conditions at S0: the heading and curvature conditions exactly, and zero lateral offset from
     the chord in the small-angle approximation, int_0^S0 (theta(s) - phi) ds = 0 with phi the
     chord direction. Returns (coeffs (B, 4), S (B,))."""
-    dx, dy = goal[:, 0] - start[:, 0], goal[:, 1] - start[:, 1]
+    delta = goal - start
+    dx, dy = delta[:, 0], delta[:, 1]
     d = np.hypot(dx, dy)
-    dtheta = wrap_angle(goal[:, 2] - start[:, 2])
-    S = d * (dtheta**2 / 5 + 1) + 2 * np.abs(dtheta) / 5
-    k0, kT = start[:, 3], goal[:, 3]
+    dtheta = wrap_angle(delta[:, 2])
+    S = d * (dtheta**2 / _FIVE + _ONE) + _TWO * np.abs(dtheta) / _FIVE
+    k0 = start[:, 3]
     psi0 = wrap_angle(start[:, 2] - np.arctan2(dy, dx))  # start heading relative to the chord
-    rhs = np.stack([kT - k0, dtheta / S - k0, -psi0 / S - k0 / 2], axis=0)
-    abc = (_GUESS_INVERSE @ rhs).T / (S[:, None] ** np.arange(1, 4))
-    return np.concatenate([k0[:, None], abc], axis=1), S
+    rhs = np.empty((len(S), 3))
+    rhs[:, 0] = delta[:, 3]  # kT - k0
+    rhs[:, 1] = dtheta / S - k0
+    rhs[:, 2] = -psi0 / S - k0 / _TWO
+    coeffs = np.empty((len(S), 4))
+    coeffs[:, 0] = k0
+    coeffs[:, 1:] = np.dot(rhs, _GUESS_INVERSE.T) / S[:, None] ** _GUESS_POWERS
+    return coeffs, S
+
+
+_GUESS_POWERS = np.arange(1.0, 4.0)  # (a S, b S², c S³) -> (a, b, c)
 
 
 def _residual(start, goal, coeffs, S):
     end, J = end_state_and_jacobian(start, coeffs, S)
     r = end - goal
-    r[:, 2] = wrap_angle(r[:, 2])
+    dtheta = r[:, 2]  # wrapped to (-pi, pi] in place, as wrap_angle does
+    np.subtract(_PI, dtheta, out=dtheta)
+    np.mod(dtheta, _TWO_PI, out=dtheta)
+    np.subtract(_PI, dtheta, out=dtheta)
     return r, J
 
 
 def _merit(r, weights):
     """Squared weighted residual; weights (1, 1, L, L²) make heading and curvature lengths."""
-    return np.einsum("ij,ij->i", r * weights, r * weights)
+    rw = r * weights
+    return np.add.reduce(rw * rw, axis=1)
+
+
+_MERIT_POWERS = np.array([0.0, 0.0, 1.0, 2.0])  # weights = L ** _MERIT_POWERS, L the chord
+_TOL = np.array([[TOL_MM, TOL_MM, TOL_RAD, TOL_KAPPA]])
 
 
 def _converged(r):
-    a = np.abs(r)
-    return (a[:, 0] <= TOL_MM) & (a[:, 1] <= TOL_MM) & (a[:, 2] <= TOL_RAD) & (a[:, 3] <= TOL_KAPPA)
+    return np.logical_and.reduce(np.abs(r) <= _TOL, axis=1)
+
+
+_COL_POWERS = np.array([-1.0, -2.0, -3.0, 0.0])
 
 
 def _newton_step(J, r, S):
     """dp solving J dp = -r, with columns scaled by S^-k (S^-1, S^-2, S^-3, 1) for conditioning."""
-    col = np.ones((len(S), 4))
-    col[:, 0] = 1 / S
-    col[:, 1] = col[:, 0] ** 2
-    col[:, 2] = col[:, 0] ** 3
+    col = S[:, None] ** _COL_POWERS
+    J_scaled = J * col[:, None, :]
     try:
-        dq = np.linalg.solve(J * col[:, None, :], -r[..., None])[..., 0]
+        dq = np.linalg.solve(J_scaled, r[..., None])
     except np.linalg.LinAlgError:
-        dq = (np.linalg.pinv(J * col[:, None, :]) @ -r[..., None])[..., 0]
-    return dq * col
+        dq = np.linalg.pinv(J_scaled) @ r[..., None]
+    return -(dq[..., 0] * col)
 
 
 def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> list[SpiralResult]:
@@ -131,97 +190,132 @@ def solve_cubic_batch(starts, goals, gain: float | None = None, max_iter: int = 
     Never raises for a goal it cannot reach: each result says success=False and why. With `gain`
     (the paper's mu), steps are p <- p + gain dp without line search.
     """
-    starts = np.atleast_2d(np.asarray(starts, float)).copy()
-    goals = np.atleast_2d(np.asarray(goals, float)).copy()
+    return solve_cubic_arrays(starts, goals, gain, max_iter).results()
+
+
+def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralBatch:
+    """The solve of `solve_cubic_batch`, its outcome as one SpiralBatch of arrays."""
+    starts = np.array(starts, float, ndmin=2)  # copies: _screen edits them
+    goals = np.array(goals, float, ndmin=2)
     status, chord = _screen(starts, goals)
-    weights = np.column_stack([np.ones_like(chord), np.ones_like(chord), chord, chord**2])
-    state = _NewtonState(*initial_guess(starts, goals), starts, goals, weights)
+    state = _NewtonState(*initial_guess(starts, goals), starts, goals, chord[:, None] ** _MERIT_POWERS)
+    max_S = MAX_LENGTH_FACTOR * chord
     nit = np.zeros(len(starts), int)
+    active = status == -1  # still iterating
+    screened = ~active
+    any_stalled = False
     for _ in range(max_iter):
-        active = status == -1
         done = active & _converged(state.r)
-        status[done] = CONVERGED
-        active &= ~done
-        if not active.any():
+        if np.count_nonzero(done):  # count_nonzero: cheaper than .any() on a few elements
+            status[done] = CONVERGED
+            active &= ~done
+        n_active = np.count_nonzero(active)
+        if not n_active:
             break
-        dp = _newton_step(state.J, state.r, state.S) * active[:, None]  # finished problems stay put
+        dp = np.zeros(state.p.shape)  # [0, da, db, dc, dS]: kappa0 stays
+        dp[:, 1:] = _newton_step(state.J, state.r, state.S)
+        if n_active < len(active):
+            dp *= active[:, None]  # finished problems stay put
         stalled = state.line_search(dp, active, gain)
         nit += active
-        status[stalled] = STALLED
-        status[active & ~stalled & (state.S > MAX_LENGTH_FACTOR * chord)] = DIVERGED
+        if np.count_nonzero(stalled):
+            status[stalled] = STALLED
+            active &= ~stalled
+            any_stalled = True
+        diverged = active & (state.S > max_S)
+        if np.count_nonzero(diverged):
+            status[diverged] = DIVERGED
+            active &= ~diverged
     else:
-        still = status == -1
-        status[still & _converged(state.r)] = CONVERGED
+        status[active & _converged(state.r)] = CONVERGED
         status[status == -1] = MAX_ITERATIONS
-    # A stall at a point that already meets the tolerance is convergence, not failure.
-    status[(status == STALLED) & _converged(state.r)] = CONVERGED
-    return _results(status, nit, state)
+    if any_stalled:  # a stall at a point that already meets the tolerance is convergence, not failure
+        status[(status == STALLED) & _converged(state.r)] = CONVERGED
+    residual = state.r  # the state's own array, no longer needed by it
+    if np.count_nonzero(screened):
+        residual[screened] = np.inf
+    return SpiralBatch(status, nit, residual, state.starts[:, :3], state.p[:, :4], state.p[:, 4])
 
 
 class _NewtonState:
-    """The batch's current iterate (coeffs, S) with its residual r, Jacobian J and merit phi."""
+    """The batch's current iterate p = [coeffs, S] (B, 5), with its residual r, Jacobian J and
+    merit phi."""
 
     def __init__(self, coeffs, S, starts, goals, weights):
         self.starts, self.goals, self.weights = starts, goals, weights
-        self.coeffs, self.S = coeffs, S
+        self.p = np.empty((len(S), 5))
+        self.p[:, :4] = coeffs
+        self.p[:, 4] = S
         self.r, self.J = _residual(starts, goals, coeffs, S)
         self.phi = _merit(self.r, weights)
 
+    @property
+    def S(self):
+        return self.p[:, 4]
+
     def line_search(self, dp, active, gain):
         """Move active problems by mu dp: backtracking from mu = 1 with Armijo's test on the
-        merit, or the fixed paper gain. Returns the mask of active problems no step improved."""
+        merit, or the fixed paper gain. Returns the mask of active problems no step improved.
+        dp (zero for inactive problems) is scaled in place to the step being tried, mu dp."""
         pending = active.copy()
-        mu = np.where(active, 1.0 if gain is None else float(gain), 0.0)
+        mu = active * (_ONE if gain is None else np.array(float(gain)))
+        if gain is not None:
+            dp *= gain
+        min_S = _QUARTER * self.S
+        armijo = _ARMIJO * self.phi  # accept phi_try <= phi - 2e-4 mu phi
         for _ in range(1 if gain is not None else 30):
-            c_try = self.coeffs.copy()
-            c_try[:, 1:] += mu[:, None] * dp[:, :3]
-            S_try = self.S + mu * dp[:, 3]
-            positive = S_try > 0.25 * self.S
-            S_try = np.where(positive, S_try, self.S)
-            r_try, J_try = _residual(self.starts, self.goals, c_try, S_try)
+            p_try = self.p + dp
+            S_try = p_try[:, 4]
+            positive = S_try > min_S
+            if np.count_nonzero(positive) < len(positive):  # such a row is not taken anyway
+                np.maximum(S_try, min_S, out=S_try)
+            r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
             phi_try = _merit(r_try, self.weights)
-            accept = pending & positive & np.isfinite(phi_try)
+            accept = pending & positive
+            accept &= np.isfinite(phi_try)
             if gain is None:
-                accept &= phi_try <= (1 - 2e-4 * mu) * self.phi
-            self._take(accept, c_try, S_try, r_try, J_try, phi_try)
+                accept &= phi_try <= self.phi - armijo * mu
+            self._take(accept, p_try, r_try, J_try, phi_try)
             pending &= ~accept
-            if not pending.any():
+            if not np.count_nonzero(pending):
                 break
-            mu = np.where(pending, 0.5 * mu, 0.0)
+            mu *= _HALF
+            mu *= pending
+            dp *= (_HALF * pending)[:, None]  # = mu dp_newton: halved where pending, else 0
         return pending
 
-    def _take(self, rows, coeffs, S, r, J, phi):
-        if rows.all():
-            self.coeffs, self.S, self.r, self.J, self.phi = coeffs, S, r, J, phi
-            return
-        self.coeffs[rows], self.S[rows], self.r[rows], self.J[rows], self.phi[rows] = (
-            coeffs[rows], S[rows], r[rows], J[rows], phi[rows])
+    def _take(self, rows, p, r, J, phi):
+        n = np.count_nonzero(rows)
+        if n == len(rows):
+            self.p, self.r, self.J, self.phi = p, r, J, phi
+        elif n:
+            np.copyto(self.p, p, where=rows[:, None])
+            np.copyto(self.r, r, where=rows[:, None])
+            np.copyto(self.J, J, where=rows[:, None, None])
+            np.copyto(self.phi, phi, where=rows)
 
 
 def _screen(starts, goals):
     """Status -1 (to solve), NOT_FINITE or COINCIDENT per problem, and the chord lengths [mm].
     Screened-out problems are replaced in place by a harmless one so the batch stays finite."""
-    status = np.full(len(starts), -1)
-    finite = np.isfinite(starts).all(axis=1) & np.isfinite(goals).all(axis=1)
-    status[~finite] = NOT_FINITE
+    status = np.empty(len(starts), int)
+    status.fill(-1)
+    finite = np.logical_and.reduce(np.isfinite(starts) & np.isfinite(goals), axis=1)
     chord = np.hypot(goals[:, 0] - starts[:, 0], goals[:, 1] - starts[:, 1])
-    scale = np.maximum(1.0, np.abs(np.where(finite[:, None], starts[:, :2], 0.0)).max(axis=1))
-    status[finite & (chord <= 1e-9 * scale)] = COINCIDENT
-    bad = status != -1
-    starts[bad] = [0.0, 0.0, 0.0, 0.0]
-    goals[bad] = [1.0, 0.0, 0.0, 0.0]
-    return status, np.where(bad, 1.0, chord)
-
-
-def _results(status, nit, state) -> list[SpiralResult]:
-    coeffs, residual = state.coeffs.copy(), state.r.copy()
-    residual[np.isin(status, (NOT_FINITE, COINCIDENT))] = np.inf
-    starts, lengths = state.starts[:, :3].tolist(), state.S.tolist()
-    return [SpiralResult(st == CONVERGED, st, MESSAGES[st], it, residual[i],
-                         CurvaturePath(tuple(starts[i]), coeffs[i], lengths[i]))
-            for i, (st, it) in enumerate(zip(status.tolist(), nit.tolist()))]
+    scale = np.maximum.reduce(np.abs(starts[:, :2]), axis=1)  # NaN where not finite
+    coincident = chord <= _NANO * np.maximum(_ONE, scale)
+    coincident &= finite
+    if np.count_nonzero(coincident) or np.count_nonzero(finite) < len(finite):
+        status[~finite] = NOT_FINITE
+        status[coincident] = COINCIDENT
+        bad = status != -1
+        starts[bad] = [0.0, 0.0, 0.0, 0.0]
+        goals[bad] = [1.0, 0.0, 0.0, 0.0]
+        chord[bad] = 1.0
+    return status, chord
 
 
 def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:
     """Solve one cubic spiral from `start` to `goal`, each (x, y, theta, kappa) in mm, rad, 1/mm."""
-    return solve_cubic_batch([start], [goal], gain=gain, max_iter=max_iter)[0]
+    starts, goals = np.array(start, float, ndmin=2), np.array(goal, float, ndmin=2)
+    return solve_cubic_arrays(starts, goals, gain, max_iter).results()[0]

@@ -18,7 +18,7 @@ import numpy as np
 from planner.batch_optimize import BatchProblem, optimize_batch, polish_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
-from planner.curvature_path import CurvaturePath, sample_batch
+from planner.curvature_path import CurvaturePath, curvature_bounds_batch, sample_batch
 from planner.names import (COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE, METHODS, NO_CONVERGENCE,  # noqa: F401
                            OPTIMIZERS, STATUSES, VIOLATIONS)
 from planner.optimize import Goal, optimize_path, retarget
@@ -119,13 +119,13 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
         r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
         r = np.where(on_map, riskmap.risk[r_idx, c_idx], 1.0)
         risk = np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
-        for i, p, clear, eta in zip(rows, group, clearance.tolist(), risk.tolist()):
-            out[i] = _verdict(p, clear, eta, query)
+        max_k, max_dk = curvature_bounds_batch(coeffs, length)
+        for i, p, *figures in zip(rows, group, clearance.tolist(), risk.tolist(), max_k.tolist(), max_dk.tolist()):
+            out[i] = _verdict(p, *figures, query)
     return out
 
 
-def _verdict(path: CurvaturePath, clearance: float, risk: float, query: PlanQuery):
-    max_k, max_dk = path.curvature_bounds()
+def _verdict(path: CurvaturePath, clearance: float, risk: float, max_k: float, max_dk: float, query: PlanQuery):
     violations = []
     if max_k > query.kappa_max:
         violations.append(CURVATURE)

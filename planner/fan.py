@@ -28,6 +28,9 @@ from planner.spiral import solve_cubic_batch
 NEIGHBOUR_SWEEPS = 1  # rounds of re-aiming rescued neighbours at the candidates still infeasible
 FINISH_MERIT = 0.5  # Gauss-Newton results this close (merit relative to its start) are finished by SLSQP
 CLEARANCE_SPACING_MM = 0.25
+# Rows per batched call: beyond a few hundred rows the arrays leave the cache and every row costs
+# several times more (a 3721-row cubic fan solves 9x faster in chunks of 256; the 61-entry search deforms 2x faster in chunks of 128).
+EVALUATE_CHUNK, DEFORM_CHUNK = 256, 128
 # The obstacle optimisation is tried only on cubics within this factor of the curvature bounds:
 # on the bundled scenarios, at kappa_max 0.01 and 0.0065, no cubic beyond 1.13x was ever made
 # feasible, and each try costs two constrained optimisations.
@@ -108,7 +111,8 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
     by_order = {}
     for i, p in enumerate(paths):
         by_order.setdefault(len(p.coeffs), []).append(i)
-    for rows in by_order.values():
+    chunks = [rows[k : k + EVALUATE_CHUNK] for rows in by_order.values() for k in range(0, len(rows), EVALUATE_CHUNK)]
+    for rows in chunks:
         group = [paths[i] for i in rows]
         start = np.array([p.start for p in group], float)
         coeffs = np.array([p.coeffs for p in group], float)
@@ -254,9 +258,16 @@ def _finish_with_slsqp(out, rows: _Rows, todo, init, query, riskmap, field_) -> 
 
 
 def _deform_rows(out, rows: _Rows, todo, init, order, query, riskmap, field_) -> dict:
-    """Deform candidates `todo` at `order` from init[i]; keep a result that is feasible or fails
-    no more constraints than the candidate did, and make it the next init. Returns each
-    candidate's final merit relative to its start (planner.batch_optimize)."""
+    """Deform candidates `todo` at `order` from init[i], DEFORM_CHUNK at a time; keep a result
+    that is feasible or fails no more constraints than the candidate did, and make it the next
+    init. Returns each candidate's final merit relative to its start (planner.batch_optimize)."""
+    merit = {}
+    for k in range(0, len(todo), DEFORM_CHUNK):
+        merit.update(_deform_chunk(out, rows, todo[k : k + DEFORM_CHUNK], init, order, query, riskmap, field_))
+    return merit
+
+
+def _deform_chunk(out, rows: _Rows, todo, init, order, query, riskmap, field_) -> dict:
     if not todo:
         return {}
     problem = BatchProblem(rows.starts[todo], rows.goals[todo], query.kappa_max, query.dkappa_max, field_)

@@ -42,12 +42,12 @@ class ActuatorModel:
 def offset_rate_command(kappa_cmd: float, dkappa_ff: float, offset: float, act: ActuatorModel) -> float:
     """Offset rate [mm/s] that servoes the offset to kappa_cmd / k_offset: the feedforward rate
     v dkappa/ds / k_offset plus the offset error over the servo time constant, saturated."""
-    target = _clamp(kappa_cmd, act.kappa_command_max) / act.k_offset
+    target = clamp(kappa_cmd, act.kappa_command_max) / act.k_offset
     rate = act.speed * dkappa_ff / act.k_offset + (target - offset) / act.time_constant_s
-    return _clamp(rate, act.offset_rate_max)
+    return clamp(rate, act.offset_rate_max)
 
 
-def _clamp(value: float, limit: float) -> float:
+def clamp(value: float, limit: float) -> float:
     """value held to [-limit, limit] (np.clip is slow on Python scalars)."""
     return min(max(float(value), -limit), limit)
 
@@ -63,7 +63,7 @@ class LawState:
 def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float) -> None:
     """Anti-windup by conditional integration: the integral stops while the command is clipped."""
     if not saturated:
-        state.integral = _clamp(state.integral + e_y * ds, limit)
+        state.integral = clamp(state.integral + e_y * ds, limit)
 
 
 @dataclass(frozen=True)

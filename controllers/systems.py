@@ -2,6 +2,7 @@
 
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from controllers.governor import governed_rate, latency_periods
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
 from controllers.reference import PathReference
 
@@ -13,19 +14,25 @@ END_MARGIN_MM = 1e-6
 
 class PathTrackingController(LeafSystem):
     """Samples the tip pose and the offset every `period_s`, projects the tip onto the path and
-    commands an offset rate [mm/s] from `law`. Discrete state: (progress s [mm], error integral
-    [mm²], commanded rate [mm/s]); the command is held between samples. The run ends (the
-    update reports termination) once the progress reaches the path's end, or when the measured
-    tip is outside `bounds_mm` = (width, height), as a real insertion would stop."""
+    commands an offset rate [mm/s] from `law`, bounded by the governor (controllers.governor)
+    so that the offset never leaves its clip. `delay_steps` is the length of the actuation delay
+    line (whole periods) the command goes through to the plant.
+
+    Discrete state: (progress s [mm], error integral [mm²], then the last max(L, 1) commands
+    issued [mm/s], newest last), L = latency_periods(delay_steps): the newest is the output, held
+    between samples, and the last L are those still in flight at the next sample. The run ends
+    (the update reports termination) once the progress reaches the path's end, or when the
+    measured tip is outside `bounds_mm` = (width, height), as a real insertion would stop."""
 
     def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float,
-                 bounds_mm: tuple[float, float] = (float("inf"), float("inf"))):
+                 bounds_mm: tuple[float, float] = (float("inf"), float("inf")), delay_steps: int = 0):
         super().__init__()
         self.law, self.reference, self.actuator = law, reference, actuator
-        self._bounds = bounds_mm
+        self._bounds, self._period = bounds_mm, period_s
+        self._latency = latency_periods(delay_steps)
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
-        self._state = self.DeclareDiscreteState(3)
+        self._state = self.DeclareDiscreteState(2 + max(self._latency, 1))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
                                      prerequisites_of_calc={self.xd_ticket()})
@@ -35,20 +42,26 @@ class PathTrackingController(LeafSystem):
     def _update(self, context, discrete_state):
         x, y, theta = self._pose.Eval(context)
         offset = self._offset.Eval(context)[0]
-        s_prev, integral, _ = context.get_discrete_state(self._state).get_value()
+        s_prev, integral, *issued = context.get_discrete_state(self._state).get_value()
         err = self.reference.errors(x, y, theta, s_prev)
         memory = LawState(s_prev, integral)
         kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
         rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
-        discrete_state.get_mutable_vector(self._state).SetFromVector([err.s, memory.integral, rate])
+        rate = governed_rate(rate, offset, self.in_flight(issued), self._period, self.actuator)
+        discrete_state.get_mutable_vector(self._state).SetFromVector([err.s, memory.integral, *issued[1:], rate])
         if err.s >= self.reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)
         return EventStatus.Succeeded()
 
+    def in_flight(self, issued) -> list[float]:
+        """Of the kept commands (oldest first), those the plant has yet to apply at this sample, in
+        the order it will apply them: all L of them (none without a delay line)."""
+        return list(issued) if self._latency else []
+
     def _calc_rate(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[2])
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[-1])
 
     def _calc_progress(self, context, output: BasicVector):
         output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[0])

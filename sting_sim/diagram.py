@@ -56,8 +56,9 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
     ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`."""
     builder = DiagramBuilder()
     plant = add_probe(builder, tip)
+    steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem(
-        "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm))
+        "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps))
     sensor = None
     pose_port = plant.GetOutputPort("tip_pose")
     if disturbances.noisy:
@@ -69,7 +70,6 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
     command = controller.GetOutputPort("offset_rate")
-    steps = int(round(disturbances.delay_s / period_s))
     if steps > 0:
         delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, 1))
         builder.Connect(command, delay.get_input_port())

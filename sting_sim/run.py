@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator, SimulatorStatus
 
 from controllers.laws import ActuatorModel, make_law
+from planner.errors import InputError
 from controllers.reference import PathReference
 from planner.curvature_path import CurvaturePath
 from planner.frame import Grid
@@ -31,8 +32,10 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class SimLog:
-    """Signals at the controller period: true state, applied offset rate, true curvature, and the
-    measured pose when noise is on. `reason` says why the run ended."""
+    """Signals at the controller period t_i: true state, applied offset rate, true curvature, and
+    the measured pose when noise is on. offset_rate[i] is the rate applied from t_i onward, over
+    [t_i, t_{i+1}), so offset[i+1] = offset[i] + offset_rate[i] (t_{i+1} - t_i) within the clip.
+    `reason` says why the run ended."""
 
     t: np.ndarray
     x: np.ndarray
@@ -58,10 +61,21 @@ def tip_params(probe: ProbeModel, speed: float, dist: Disturbances) -> TipParams
                      kappa_disturbance=dist.kappa_disturbance)
 
 
+def check_start_curvature(path: CurvaturePath, probe: ProbeModel) -> None:
+    """The curvature bound holds by construction only from an offset inside the governor's clip:
+    a plan must start within kappa_max / (1 + gain_uncertainty) (nominal model)."""
+    limit = actuator_model(probe, probe.speed_mm_s).kappa_command_max
+    if abs(path.coeffs[0]) > limit:
+        raise InputError(f"the plan's start curvature {path.coeffs[0]:.5f} /mm is beyond {limit:.5f} /mm, "
+                         f"kappa_max / (1 + gain_uncertainty), the most execution can guarantee; plan again")
+
+
 def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConfig = RunConfig(),
              disturbances: Disturbances = Disturbances(), reference: PathReference | None = None) -> SimLog:
     """Follow `path` from its start pose (plus the registration error) with the configured
-    controller, the offset starting at the planned start curvature."""
+    controller, the offset starting at the planned start curvature (InputError if that is beyond
+    what the execution guarantees, see check_start_curvature)."""
+    check_start_curvature(path, probe)
     speed = config.speed or probe.speed_mm_s
     reference = reference or PathReference(path)
     duration = TIME_MARGIN * path.length / speed
@@ -84,8 +98,10 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     integrator.set_fixed_step_mode(True)
     t0 = time.perf_counter()
     status = simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - t0
     ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
+    if not ended:
+        simulator.AdvancePendingEvents()  # the updates due at the last sample: its outgoing rate
+    wall = time.perf_counter() - t0
     return _collect(loop, root, status.message() if ended else "time limit reached", wall)
 
 
@@ -97,5 +113,14 @@ def _collect(loop, root, reason, wall) -> SimLog:
     measured = log("measured_pose").data().T.copy() if "measured_pose" in loop.loggers else None
     data = state.data()
     return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
-                  offset=data[3].copy(), offset_rate=log("offset_rate").data()[0].copy(),
+                  offset=data[3].copy(), offset_rate=_outgoing_rates(loop, root),
                   kappa=log("curvature").data()[0].copy(), measured=measured, reason=reason, wall_s=wall)
+
+
+def _outgoing_rates(loop, root) -> np.ndarray:
+    """The applied offset rate [mm/s] over [t_i, t_{i+1}) for each logged t_i. The logger
+    publishes at t_i before the discrete updates at t_i, so it records the rate of the period
+    before; shift by one, and take the last from the final context, which holds the last update."""
+    before = loop.loggers["offset_rate"].FindLog(root).data()[0]
+    last = loop.plant.GetOutputPort("offset_rate").Eval(loop.plant.GetMyContextFromRoot(root))[0]
+    return np.append(before[1:], last)

@@ -63,13 +63,17 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
 @dataclass(frozen=True)
 class Draw:
     """One run's draws: gain error, curvature disturbance [1/mm], entry-pose error (mm, mm, rad),
-    target shift (mm, mm) and the tracker-noise seed."""
+    target shift (mm, mm) and the tracker-noise seed; optionally this run's own tracker noise std
+    [mm, deg] and actuation delay [s] (None: the study's, from its Spreads)."""
 
     gain_error: float
     kappa_disturbance: float
     registration: tuple[float, float, float]
     target_shift: tuple[float, float]
     noise_seed: int
+    noise_mm: float | None = None
+    noise_deg: float | None = None
+    delay_s: float | None = None
 
 
 def draw(spreads: Spreads, seed: int, run: int) -> Draw:
@@ -96,6 +100,8 @@ class Task:
     plan_length: float
     plan_theta_T: float
     replan: bool
+    omega: float | None = None  # controller bandwidth [rad/mm]; None: the law's default
+    speed: float | None = None  # insertion speed [mm/s]; None: the probe's
 
 
 @lru_cache(maxsize=4)
@@ -126,7 +132,7 @@ def _run_task(task: Task) -> dict:
     from planner.fan import plan
     from sting_sim.diagram import Disturbances
     from sting_sim.run import RunConfig, simulate
-    from sting_sim.scoring import score
+    from sting_sim.scoring import outside_design_range, score
 
     scenario, probe, riskmap, field_, query = _context(task.scenario_path)
     d, sp = task.draw, task.spreads
@@ -136,7 +142,8 @@ def _run_task(task: Task) -> dict:
            "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
            "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
            "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
-           "noise_seed": d.noise_seed, "planned": True}
+           "noise_seed": d.noise_seed, **_per_run_settings(task),
+           "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe), "planned": True}
     if task.replan:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
         chosen = plan(shifted, riskmap, field_).selected_candidate if riskmap.grid.contains(*target) else None
@@ -144,12 +151,28 @@ def _run_task(task: Task) -> dict:
             return {**row, "planned": False, "passed": False, "reached_target": False,
                     "end_reason": "no feasible plan to the shifted target"}
         path, theta_T = chosen.path, chosen.theta_T
-    dist = Disturbances(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance, noise_mm=sp.noise_mm,
-                        noise_deg=sp.noise_deg, delay_s=sp.delay_s, initial_error=d.registration, seed=d.noise_seed)
+    dist = Disturbances(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance,
+                        noise_mm=_either(d.noise_mm, sp.noise_mm), noise_deg=_either(d.noise_deg, sp.noise_deg),
+                        delay_s=_either(d.delay_s, sp.delay_s), initial_error=d.registration, seed=d.noise_seed)
     reference = PathReference(path)
-    log = simulate(path, probe, riskmap.grid, RunConfig(controller=task.controller), dist, reference)
-    metrics = score(log, reference, field_, probe, target, theta_T, probe.speed_mm_s)
+    speed = task.speed or probe.speed_mm_s
+    config = RunConfig(controller=task.controller, omega=task.omega, speed=speed)
+    log = simulate(path, probe, riskmap.grid, config, dist, reference)
+    metrics = score(log, reference, field_, probe, target, theta_T, speed)
     return {**row, **metrics, "wall_s": log.wall_s}
+
+
+def _either(own: float | None, study: float) -> float:
+    return study if own is None else own
+
+
+def _per_run_settings(task: Task) -> dict:
+    """The CSV columns of the settings this run has of its own (none in a study that draws only
+    the spreads' uncertainties, so its rows stay as they were)."""
+    d = task.draw
+    own = {"noise_mm": d.noise_mm, "noise_deg": d.noise_deg, "delay_s": d.delay_s, "omega": task.omega,
+           "speed_mm_s": task.speed}
+    return {k: v for k, v in own.items() if v is not None}
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -169,7 +192,9 @@ PERCENTILE_METRICS = ("max_tracking_error_mm", "rms_tracking_error_mm", "final_p
 
 def summarise(rows: list[dict], controllers: list[str]) -> dict:
     """Per controller: success rate with its Wilson 95 % interval, percentiles of the errors and
-    clearance, and bound violations."""
+    clearance, bound violations, the runs outside the design range of the curvature guarantee
+    (sting_sim.scoring.outside_design_range) and those inside it that still passed kappa_max
+    (zero by construction)."""
     out = {}
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]
@@ -188,6 +213,9 @@ def summarise(rows: list[dict], controllers: list[str]) -> dict:
             "no_plan": sum(not r.get("planned", True) for r in mine),
             "runs_with_bound_violations": sum(r.get("bound_violations", 0) > 0 for r in simulated),
             "bound_violations_total": int(sum(r.get("bound_violations", 0) for r in simulated)),
+            "outside_design_range": sum(bool(r.get("outside_design_range", False)) for r in mine),
+            "runs_with_kappa_violations_in_design_range": sum(
+                r.get("kappa_violations", 0) > 0 and not r.get("outside_design_range", False) for r in simulated),
             "percentiles": pct,
         }
     return out

@@ -11,6 +11,13 @@ from sting_sim.run import SimLog
 RATE_TOLERANCE = 1e-9  # the applied rate equals the limit when saturated; allow float rounding
 
 
+def outside_design_range(gain_error: float, kappa_disturbance: float, probe: ProbeModel) -> bool:
+    """Whether a run's tissue is outside what the execution guarantee |kappa| <= kappa_max covers:
+    a gain error beyond +-gain_uncertainty, or any additive curvature disturbance. Such runs are
+    scored like any other; their kappa violations are possible and counted."""
+    return abs(gain_error) > probe.gain_uncertainty or kappa_disturbance != 0
+
+
 def closest_approach(log: SimLog, target_xy) -> tuple[float, int, float]:
     """Smallest distance [mm] from the logged tip path (linear between samples) to the target,
     with the sample index before it and the fraction along that segment."""

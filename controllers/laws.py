@@ -6,8 +6,10 @@ domain: a closed-loop spatial bandwidth omega [rad/mm] means errors decay over a
 insertion, whatever the insertion speed.
 
 Curvature safety: the tissue's true offset-to-curvature gain is k_offset (1 + eps) with |eps| <=
-gain_uncertainty, so the command is clipped at kappa_max / (1 + gain_uncertainty) in the nominal
-model: the true curvature then never exceeds kappa_max. The price is that in the softest tissue
+gain_uncertainty, so the curvature command is clipped at kappa_max / (1 + gain_uncertainty) in the
+nominal model. The servo's rate alone does not keep the offset there (its feedforward term and the
+commands in the delay line carry it past); controllers.governor bounds the rate so that it does,
+and the true curvature then never exceeds kappa_max. The price is that in the softest tissue
 only kappa_max (1 - u)/(1 + u) is reachable; plans must leave that margin (see the README).
 """
 

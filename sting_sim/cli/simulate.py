@@ -21,10 +21,15 @@ from planner.riskmap import load_riskmap
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
-from sting_sim.scoring import score
+from sting_sim.scoring import outside_design_range, score
 
 SCHEMA = "sting-sim/1"
 NOT_PASSED_EXIT = 4
+CONVENTIONS = {
+    "log": "samples at t[i], every params.period_s; x, y, theta, offset, kappa are the true values at t[i]",
+    "offset_rate": "the rate [mm/s] applied from t[i] on, over [t[i], t[i+1]): "
+                   "offset[i+1] = offset[i] + offset_rate[i] * (t[i+1] - t[i])",
+}
 
 
 def disturbances_from_args(args) -> Disturbances:
@@ -72,6 +77,7 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
         "schema": SCHEMA,
         "plan": str(plan_path),
         "units": {"length": "mm", "angle": "rad", "time": "s", "curvature": "1/mm", "offset": "mm"},
+        "conventions": CONVENTIONS,
         "frame": plan.record.get("frame"),
         "log": {k: np.asarray(v).tolist() for k, v in entry.items()},
         "metrics": metrics,
@@ -80,6 +86,7 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
             "offset_rate_max": probe.offset_rate_max_mm_s, "kappa_max": probe.kappa_max_per_mm,
             "gain_uncertainty": probe.gain_uncertainty, "controller": law.name, "gains": law.gains(),
             "period_s": config.period_s, "disturbances": asdict(dist), "seed": dist.seed,
+            "outside_design_range": outside_design_range(dist.gain_error, dist.kappa_disturbance, probe),
             "probe": probe.name, "wall_time_s": log.wall_s,
         },
     }

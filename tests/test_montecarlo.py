@@ -41,13 +41,15 @@ def test_outputs_summarise_every_run(serial):
     rows = read_rows(serial / "runs.csv")
     assert len(rows) == 8 and {r["controller"] for r in rows} == {"chained", "pi"}
     for key in ("gain_error", "registration_dx_mm", "target_shift_dx_mm", "max_tracking_error_mm",
-                "final_position_error_mm", "min_clearance_mm", "bound_violations", "passed"):
+                "final_position_error_mm", "min_clearance_mm", "bound_violations", "outside_design_range", "passed"):
         assert key in rows[0]
     summary = json.loads((serial / "summary.json").read_text())
     for name in ("chained", "pi"):
         s = summary["per_controller"][name]
         passed = sum(r["passed"] == "True" for r in rows if r["controller"] == name)
         assert s["runs"] == 4 and s["passed"] == passed
+        # the scenario draws a curvature disturbance: no run is in the guarantee's design range
+        assert s["outside_design_range"] == 4 and all(r["outside_design_range"] == "True" for r in rows)
         assert s["wilson95"] == pytest.approx(list(wilson_interval(passed, 4)))
         assert s["percentiles"]["final_position_error_mm"]["p50"] > 0
     assert (serial / "montecarlo.png").stat().st_size > 20_000
@@ -96,6 +98,26 @@ def test_draws_depend_only_on_seed_and_run_index():
     assert draw(s, 3, 7) == draw(s, 3, 7) and draw(s, 3, 7) != draw(s, 3, 8) != draw(s, 4, 7)
     gains = np.array([draw(s, 1, i).gain_error for i in range(2000)])
     assert abs(gains.std() - 0.1) < 0.01 and abs(gains.mean()) < 0.01
+
+
+def test_a_run_may_have_its_own_noise_delay_bandwidth_and_speed():
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from sting_sim import montecarlo as mc
+    from sting_sim.cli.montecarlo import prepare
+
+    ns = SimpleNamespace(scenario=str(SCENARIO), runs=1, seed=0, jobs=1, controller=None,
+                         **{key: None for key in mc.SPREAD_NAMES})
+    scenario, spreads, chosen, _ = prepare(ns)
+    [task] = mc.make_tasks(scenario, spreads, chosen, 1, 5, ["pi"], replan=False)
+    own = replace(task, draw=replace(task.draw, kappa_disturbance=0.0, noise_mm=1.5, noise_deg=3.0, delay_s=0.4),
+                  omega=0.2, speed=2.5)
+    row, plain = mc.run_task(own), mc.run_task(task)
+    assert {k: row[k] for k in ("noise_mm", "noise_deg", "delay_s", "omega", "speed_mm_s")} == \
+        {"noise_mm": 1.5, "noise_deg": 3.0, "delay_s": 0.4, "omega": 0.2, "speed_mm_s": 2.5}
+    assert row["outside_design_range"] is False and plain["outside_design_range"] is True
+    assert "omega" not in plain and row["max_tracking_error_mm"] != plain["max_tracking_error_mm"]
 
 
 def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):

@@ -44,6 +44,7 @@ def test_sim_json_contract(demo):
         assert key in p
     assert m["passed"] and m["bound_violations"] == 0
     assert np.abs(sim["log"]["kappa"]).max() <= p["kappa_max"]
+    assert "[t[i], t[i+1])" in sim["conventions"]["offset_rate"] and p["outside_design_range"] is False
     assert m["max_tracking_error_mm"] <= 0.1 and m["final_position_error_mm"] <= 0.1
 
 

@@ -179,8 +179,13 @@ def test_the_governors_prediction_is_the_realised_offset(monkeypatch, delay_s):
 
 
 @pytest.mark.parametrize("dist", [Disturbances(), STRESS], ids=["nominal", "stress"])
-def test_the_logged_rate_is_the_one_applied_from_each_sample_on(dist):
+@pytest.mark.parametrize("time_margin", [None, 0.5, 0.50003], ids=["reached", "time-limit", "time-limit-off-sample"])
+def test_the_logged_rate_is_the_one_applied_from_each_sample_on(monkeypatch, dist, time_margin):
+    if time_margin is not None:  # the run stops half way, on a sample or between two
+        monkeypatch.setattr("sting_sim.run.TIME_MARGIN", time_margin)
     log, _ = run("default", "pi", dist)
+    assert (log.reason == "time limit reached") == (time_margin is not None)
+    assert len(log.offset_rate) == len(log.t)
     assert np.abs(np.diff(log.offset) - log.offset_rate[:-1] * np.diff(log.t)).max() <= 1e-9
     if dist.delay_s == 0:
         assert log.offset_rate[0] != 0.0  # the first command acts at once (it was logged as 0)

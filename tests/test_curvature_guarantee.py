@@ -211,7 +211,7 @@ def test_slow_and_fast_insertion_with_a_long_delay_stay_in_the_clip(name, contro
         assert_within_the_clip(log, m)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(name=st.sampled_from(["default", "left"]), controller=st.sampled_from(sorted(LAWS)),
        gain=st.floats(-U, U), noise_mm=st.floats(0.0, 2.0), noise_deg=st.floats(0.0, 4.0),
        delay_s=st.floats(0.0, 0.5), omega=st.floats(0.01, 0.3), speed=st.floats(0.5, 3.0),

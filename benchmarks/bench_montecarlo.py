@@ -28,8 +28,8 @@ def main():
     ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), runs=args.runs, seed=0, jobs=2,
                          controller=["chained"], **{name: None for name in mc.SPREAD_NAMES})
     t0 = time.perf_counter()
-    scenario, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)
-    tasks = mc.make_tasks(scenario, spreads, chosen, args.runs, 0, controllers, replan=False)
+    ws, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)
+    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, 0, controllers, replan=False)
     t_plan = time.perf_counter() - t0
     t2, rows2 = timed(tasks, 2)
     summary = mc.summarise(rows2, controllers)["chained"]

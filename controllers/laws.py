@@ -6,8 +6,10 @@ domain: a closed-loop spatial bandwidth omega [rad/mm] means errors decay over a
 insertion, whatever the insertion speed.
 
 Curvature safety: the tissue's true offset-to-curvature gain is k_offset (1 + eps) with |eps| <=
-gain_uncertainty, so the command is clipped at kappa_max / (1 + gain_uncertainty) in the nominal
-model: the true curvature then never exceeds kappa_max. The price is that in the softest tissue
+gain_uncertainty, so the curvature command is clipped at kappa_max / (1 + gain_uncertainty) in the
+nominal model. The servo's rate alone does not keep the offset there (its feedforward term and the
+commands in the delay line carry it past); controllers.governor bounds the rate so that it does,
+and the true curvature then never exceeds kappa_max. The price is that in the softest tissue
 only kappa_max (1 - u)/(1 + u) is reachable; plans must leave that margin (see the README).
 """
 
@@ -42,12 +44,12 @@ class ActuatorModel:
 def offset_rate_command(kappa_cmd: float, dkappa_ff: float, offset: float, act: ActuatorModel) -> float:
     """Offset rate [mm/s] that servoes the offset to kappa_cmd / k_offset: the feedforward rate
     v dkappa/ds / k_offset plus the offset error over the servo time constant, saturated."""
-    target = _clamp(kappa_cmd, act.kappa_command_max) / act.k_offset
+    target = clamp(kappa_cmd, act.kappa_command_max) / act.k_offset
     rate = act.speed * dkappa_ff / act.k_offset + (target - offset) / act.time_constant_s
-    return _clamp(rate, act.offset_rate_max)
+    return clamp(rate, act.offset_rate_max)
 
 
-def _clamp(value: float, limit: float) -> float:
+def clamp(value: float, limit: float) -> float:
     """value held to [-limit, limit] (np.clip is slow on Python scalars)."""
     return min(max(float(value), -limit), limit)
 
@@ -63,7 +65,7 @@ class LawState:
 def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float) -> None:
     """Anti-windup by conditional integration: the integral stops while the command is clipped."""
     if not saturated:
-        state.integral = _clamp(state.integral + e_y * ds, limit)
+        state.integral = clamp(state.integral + e_y * ds, limit)
 
 
 @dataclass(frozen=True)

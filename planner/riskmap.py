@@ -53,18 +53,30 @@ class RiskMap:
         return hashlib.sha256(data).hexdigest()
 
 
-def check_levels(levels: np.ndarray, where: str) -> None:
-    """Raise InputError unless `levels` is a 2-D uint8 array holding only the six levels."""
-    if levels.ndim != 2:
-        raise InputError(f"{where}: risk maps are 8-bit greyscale, this image has {levels.shape[2]} channels")
+def check_levels(levels: np.ndarray, where: str, ndim: int = 2) -> None:
+    """Raise InputError unless `levels` is an `ndim`-D uint8 array holding only the six levels
+    (2-D: a greyscale PNG's pixels; 3-D: a risk volume's voxels)."""
+    if levels.ndim != ndim:
+        if ndim == 2 and levels.ndim == 3:
+            raise InputError(f"{where}: risk maps are 8-bit greyscale, this image has {levels.shape[2]} channels")
+        raise InputError(f"{where}: expected a {ndim}-D array of risk levels, got shape {levels.shape}")
     if levels.dtype != np.uint8:
-        raise InputError(f"{where}: risk maps are 8-bit greyscale, this image is {levels.dtype}")
+        what = "risk maps are 8-bit greyscale, this image is" if ndim == 2 else "risk levels are uint8, got"
+        raise InputError(f"{where}: {what} {levels.dtype}")
+    check_level_values(levels, where)
+
+
+def check_level_values(levels: np.ndarray, where: str) -> None:
+    """Raise InputError naming the first element of `levels` (any shape, any number type) that is
+    not one of the six levels."""
     bad = ~np.isin(levels, LEVELS)
     if bad.any():
-        r, c = np.argwhere(bad)[0]
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        at = f"row {idx[0]}, column {idx[1]}" if levels.ndim == 2 else f"voxel {idx}"
+        kind = "pixels" if levels.ndim == 2 else "voxels"
         raise InputError(
-            f"{where}: {int(bad.sum())} pixels are not one of the levels {LEVELS}, "
-            f"e.g. value {int(levels[r, c])} at row {r}, column {c}"
+            f"{where}: {int(bad.sum())} {kind} are not one of the levels {LEVELS}, "
+            f"e.g. value {levels[idx].item()} at {at}"
         )
 
 

@@ -39,11 +39,30 @@ class ClearanceField:
         return self.grid.sample_bilinear(self.signed_mm, x, y)
 
 
+def ball_kernel(radius_px: float, ndim: int) -> np.ndarray:
+    """uint8 n-D ball of cells whose centre is strictly closer than `radius_px` to the middle one
+    (ndim = 2: a disk, 3: a ball), for OpenCV and scipy.ndimage morphology."""
+    r = int(np.ceil(radius_px))
+    offsets = np.mgrid[(slice(-r, r + 1),) * ndim]
+    return ((offsets**2).sum(axis=0) < radius_px * radius_px).astype(np.uint8)
+
+
 def disk_kernel(radius_px: float) -> np.ndarray:
     """uint8 disk of pixels whose centre is strictly closer than `radius_px` to the middle one."""
-    r = int(np.ceil(radius_px))
-    i, j = np.mgrid[-r : r + 1, -r : r + 1]
-    return ((i * i + j * j) < radius_px * radius_px).astype(np.uint8)
+    return ball_kernel(radius_px, 2)
+
+
+def distance_fields(avoid: np.ndarray, sampling_mm, no_avoid_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, signed) [mm] at every cell centre of an n-D Avoid mask with cell sizes
+    `sampling_mm` along its axes: the exact EDT to the nearest Avoid centre, and that distance
+    minus the depth (EDT to the nearest free centre) inside Avoid. Without Avoid the distance is
+    `no_avoid_mm` everywhere."""
+    if not avoid.any():
+        distance = np.full(avoid.shape, float(no_avoid_mm))
+        return distance, distance.copy()
+    distance = distance_transform_edt(~avoid, sampling=sampling_mm)
+    depth = distance_transform_edt(avoid, sampling=sampling_mm) if (~avoid).any() else np.zeros(avoid.shape)
+    return distance, distance - depth
 
 
 def configuration_space(avoid: np.ndarray, clearance_mm: float, mm_per_px: float) -> np.ndarray:
@@ -60,11 +79,6 @@ def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceFie
     """
     grid = riskmap.grid
     avoid = riskmap.avoid
-    if avoid.any():
-        distance = distance_transform_edt(~avoid, sampling=grid.mm_per_px)
-        depth = distance_transform_edt(avoid, sampling=grid.mm_per_px) if (~avoid).any() else np.zeros(avoid.shape)
-    else:
-        distance = np.full(avoid.shape, 2.0 * np.hypot(grid.width_mm, grid.height_mm))
-        depth = np.zeros(avoid.shape)
+    distance, signed = distance_fields(avoid, grid.mm_per_px, 2.0 * np.hypot(grid.width_mm, grid.height_mm))
     cspace = configuration_space(avoid, clearance_mm, grid.mm_per_px)
-    return ClearanceField(grid, distance, distance - depth, cspace, float(clearance_mm))
+    return ClearanceField(grid, distance, signed, cspace, float(clearance_mm))

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage as ndi
 
-from planner.cspace import disk_kernel
+from planner.cspace import ball_kernel
 from planner.errors import InputError
 from planner.riskmap import RiskMap
 
@@ -33,6 +33,7 @@ SIZE_PX = 200
 X_OFFSET_MM, Z_OFFSET_MM = 100.0, 96.0
 CSF_MIN_P = 0.4
 DEEP_NUCLEI_DEPTH_MM = 12.0
+CALLOSUM_MIN_Z_MM = 0.0  # the corpus callosum lies above the AC-PC plane
 _FILES = "mni_icbm152_{}_tal_nlin_sym_09a_converted.nii.gz"
 
 NOTICE = (
@@ -74,9 +75,16 @@ def resample_slice(volume: np.ndarray, affine: np.ndarray, mni_y: float) -> np.n
     return ndi.map_coordinates(volume, vox, order=1, mode="constant", cval=0.0)
 
 
-def classify(t1, gm, wm) -> np.ndarray:
-    """Six-level risk map (uint8, PNG order) from T1, GM and WM slices (0..1)."""
-    brain = ndi.binary_fill_holes(t1 > 0.1)
+def classify(t1, gm, wm, x_mm, z_mm) -> np.ndarray:
+    """Six-level risk levels (uint8) from T1, GM and WM probabilities (0..1) on a 1 mm grid.
+
+    The rules are the same for a 2-D slice and a 3-D volume (disks become balls). Arrays are in
+    "slice order": axis 0 runs from the top (superior) down, axis 1 is lateral (MNI x) and any
+    further axis is free (3-D: MNI y). `x_mm` and `z_mm` are the MNI x and z [mm] of the cell
+    centres along axes 1 and 0 (they place the interhemispheric fissure).
+    """
+    ball = lambda radius_mm: ball_kernel(radius_mm, t1.ndim).astype(bool)  # noqa: E731 (1 mm cells)
+    brain = _fill_holes(t1 > 0.1)
     csf_p = np.clip(1.0 - gm - wm, 0.0, 1.0)
     tissue = np.argmax(np.stack([csf_p, gm, wm]), axis=0)  # 0 CSF, 1 GM, 2 WM
     # The template is smooth, so thin sulci rarely make CSF the argmax: count CSF from p >= 0.4.
@@ -87,9 +95,9 @@ def classify(t1, gm, wm) -> np.ndarray:
     sulcal = csf & np.isin(labels, np.unique(labels[~brain]))
     ventricles = _drop_specks(csf & ~sulcal, min_px=4)
     sulcal |= csf & ~ventricles  # enclosed specks are cut sulci, not ventricles
-    wide_csf = ndi.binary_opening(sulcal, structure=disk_kernel(2.5).astype(bool))
+    wide_csf = ndi.binary_opening(sulcal, structure=ball(2.5))
     near_ventricle = ndi.distance_transform_edt(~ventricles) <= 3.0
-    deep_nuclei = _deep_nuclei(grey, brain)
+    deep_nuclei = _deep_nuclei(grey, brain, ball)
     cortex = grey & ~deep_nuclei
     near_nuclei = ndi.distance_transform_edt(~deep_nuclei) <= 3.0
 
@@ -99,20 +107,28 @@ def classify(t1, gm, wm) -> np.ndarray:
         (deep_nuclei, 102),
         (near_ventricle & brain, 153),
         (sulcal, 204),
-        (~brain | ventricles | wide_csf | _interhemispheric_fissure(brain, white), 255),
+        (~brain | ventricles | wide_csf | _interhemispheric_fissure(brain, white, x_mm, z_mm), 255),
     ]:
         levels[mask] = np.maximum(levels[mask], level)
     return levels
 
 
-def _deep_nuclei(grey: np.ndarray, brain: np.ndarray) -> np.ndarray:
-    """Thick grey matter deep inside the brain: survives an opening with a 3 mm disk (the cortical
-    ribbon does not), lies over 12 mm inside the brain outline, then grown back within grey
-    matter by up to 3 mm."""
-    thick = ndi.binary_opening(grey, structure=disk_kernel(3.5).astype(bool))
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """`mask` with every background component that does not touch the array's border filled
+    (what ndi.binary_fill_holes does, by one labelling instead of iterated dilations)."""
+    labels, _ = ndi.label(~mask)
+    faces = np.concatenate([np.moveaxis(labels, axis, 0)[[0, -1]].ravel() for axis in range(mask.ndim)])
+    return mask | ~np.isin(labels, np.unique(faces[faces > 0]))
+
+
+def _deep_nuclei(grey: np.ndarray, brain: np.ndarray, ball) -> np.ndarray:
+    """Thick grey matter deep inside the brain: survives an opening with a 3 mm disk/ball (the
+    cortical ribbon does not), lies over 12 mm inside the brain outline, then grown back within
+    grey matter by up to 3 mm."""
+    thick = ndi.binary_opening(grey, structure=ball(3.5))
     deep = thick & (ndi.distance_transform_edt(brain) > DEEP_NUCLEI_DEPTH_MM)
     deep = _drop_specks(deep, min_px=12)
-    return ndi.binary_dilation(deep, structure=disk_kernel(1.5).astype(bool), iterations=3, mask=grey)
+    return ndi.binary_dilation(deep, structure=ball(1.5), iterations=3, mask=grey)
 
 
 def _drop_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
@@ -121,13 +137,17 @@ def _drop_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
     return np.isin(labels, 1 + np.flatnonzero(sizes >= min_px))
 
 
-def _interhemispheric_fissure(brain: np.ndarray, white: np.ndarray) -> np.ndarray:
-    """Midline band MNI x in [-2, 2) mm, from the vertex down to the corpus callosum."""
+def _interhemispheric_fissure(brain: np.ndarray, white: np.ndarray, x_mm, z_mm) -> np.ndarray:
+    """The midline band |MNI x| < 2 mm from the top down to the first row where it is all white
+    matter at MNI z >= 0 (the corpus callosum; lower down, behind the splenium, the first
+    all-white midline is brainstem or cerebellum), in every plane of the further axes that has one."""
     band = np.zeros(brain.shape, bool)
-    cols = slice(int(X_OFFSET_MM) - 2, int(X_OFFSET_MM) + 2)
-    midline_white = white[:, cols].all(axis=1) & brain[:, cols].all(axis=1)
-    if midline_white.any():
-        band[: int(np.argmax(midline_white)), cols] = True
+    midline = np.flatnonzero(np.abs(np.asarray(x_mm)) < 2.0)
+    rows = np.arange(brain.shape[0]).reshape((-1,) + (1,) * (brain.ndim - 2))
+    above_acpc = (np.asarray(z_mm) >= CALLOSUM_MIN_Z_MM).reshape(rows.shape)
+    on_midline = (white[:, midline] & brain[:, midline]).all(axis=1) & above_acpc  # (rows, *further axes)
+    above = (rows < np.argmax(on_midline, axis=0)) & on_midline.any(axis=0)
+    band[:, midline] = above[:, None]
     return band
 
 
@@ -140,5 +160,51 @@ def build_riskmap(mni_y: float) -> RiskMap:
         raise InputError(f"--mni-y {mni_y} is outside the template's range [{y_min:g}, {y_max:g}] mm")
     t1, gm, wm = (resample_slice(vols[k], affine, mni_y) for k in ("t1", "gm", "wm"))
     provenance = f"MNI ICBM152 2009a sym, coronal slice MNI y = {mni_y:g} mm. " + NOTICE
-    return RiskMap(levels=classify(t1, gm, wm), mm_per_px=1.0, provenance=provenance)
+    x_mm = np.arange(SIZE_PX) + 0.5 - X_OFFSET_MM
+    z_mm = SIZE_PX - np.arange(SIZE_PX) - 0.5 - Z_OFFSET_MM
+    return RiskMap(levels=classify(t1, gm, wm, x_mm, z_mm), mm_per_px=1.0, provenance=provenance)
 
+
+
+CROP_MARGIN_VOX = 3
+
+
+def build_risk_volume():
+    """The 3-D risk volume of the whole template by the same rules, on the template's own 1 mm
+    grid cropped to the brain's bounding box plus CROP_MARGIN_VOX voxels (padded with outside
+    where the brain reaches the template's bottom face); a planner.volume.RiskVolume."""
+    from planner.frame3d import VoxelGrid
+    from planner.volume import RiskVolume
+
+    vols, affine = _load_volumes()
+    lo, hi = _brain_box(vols["t1"] > 0.1, CROP_MARGIN_VOX)
+    t1, gm, wm = (_to_slice_order(_crop(vols[k], lo, hi)) for k in ("t1", "gm", "wm"))
+    box_affine = affine.copy()
+    box_affine[:3, 3] = (affine @ [*lo, 1])[:3]
+    x_mm = box_affine[0, 0] * np.arange(t1.shape[1]) + box_affine[0, 3]
+    z_mm = (box_affine[2, 2] * np.arange(t1.shape[0]) + box_affine[2, 3])[::-1]  # slice order: top first
+    levels = _from_slice_order(classify(t1, gm, wm, x_mm, z_mm))
+    return RiskVolume(levels=levels, grid=VoxelGrid(levels.shape, box_affine))
+
+
+def _brain_box(mask: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel index bounds [lo, hi) of `mask`'s bounding box grown by `margin` (may leave the array)."""
+    lo = np.array([np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax)))[0] for ax in range(3)])
+    hi = np.array([np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax)))[-1] for ax in range(3)])
+    return lo - margin, hi + 1 + margin
+
+
+def _crop(volume: np.ndarray, lo, hi) -> np.ndarray:
+    """volume[lo:hi] per axis, zero beyond the array."""
+    pad = [(max(0, -a), max(0, b - n)) for a, b, n in zip(lo, hi, volume.shape)]
+    padded = np.pad(volume, pad)
+    return padded[tuple(slice(a + p[0], b + p[0]) for a, b, p in zip(lo, hi, pad))]
+
+
+def _to_slice_order(volume: np.ndarray) -> np.ndarray:
+    """Template (x, y, z) axes -> classify's slice order (z from the top down, x, y)."""
+    return np.ascontiguousarray(volume[:, :, ::-1].transpose(2, 0, 1))
+
+
+def _from_slice_order(levels: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(levels.transpose(1, 2, 0)[:, :, ::-1])

@@ -1,13 +1,15 @@
-"""Risk maps from coronal slices of the MNI ICBM152 2009a symmetric template (nilearn's copy).
+"""Risk maps and risk volumes from the MNI ICBM152 2009a symmetric template (nilearn's copy).
 
-Canvas: 200 x 200 px at 1 mm, world x = MNI x + 100, world y = MNI z + 96 (pixel centres are
-resampled trilinearly from the template at exactly those coordinates). The tissue-to-risk rules,
-highest level winning where they overlap:
+2-D (`build_riskmap`): a coronal slice on a 200 x 200 px canvas at 1 mm, world x = MNI x + 100,
+world y = MNI z + 96 (pixel centres resampled trilinearly from the template at exactly those
+coordinates). 3-D (`build_risk_volume`): the template's own 1 mm voxels, no resampling, cropped to
+the brain's bounding box plus 3 voxels. One set of tissue-to-risk rules serves both (`classify`;
+disks in 2-D are balls in 3-D), highest level winning where they overlap:
 
   Avoid (255)      outside the brain; ventricles (CSF enclosed by tissue); vessel proxies: wide CSF
                    spaces (Sylvian fissure, basal cisterns: CSF surviving an opening with a 2 mm
-                   radius disk) and the interhemispheric fissure from the vertex down to the corpus
-                   callosum (a 3 mm band on the midline)
+                   radius disk/ball) and the interhemispheric fissure from the vertex down to the
+                   corpus callosum (the band |MNI x| < 2 mm, per coronal plane)
   Dangerous (204)  sulcal / subarachnoid CSF (CSF connected to the outside)
   Warning (153)    a 3 mm band around the ventricles
   Careful (102)    deep grey nuclei (thick grey matter more than 12 mm inside the brain outline)
@@ -17,8 +19,10 @@ highest level winning where they overlap:
 Tissue is the argmax of (CSF = 1 - GM - WM, GM, WM) inside the brain mask (T1 > 0.1, holes
 filled), except that CSF probability >= 0.4 already counts as CSF (the template is smooth enough
 that thin sulci never win the argmax). Deep nuclei are found by shape, not by connectivity: in the
-template the putamen and thalamus join the cortical ribbon through the insula and claustrum. Needs nilearn (the `atlas` extra) and reads only files inside its package.
-"""
+template the putamen and thalamus join the cortical ribbon through the insula and claustrum.
+Connectivity is the face neighbours (4 in 2-D, 6 in 3-D); speck sizes count pixels or voxels.
+In 3-D more CSF reaches the outside than in a slice, so fewer spaces count as ventricles. Needs
+nilearn (the `atlas` extra) and reads only files inside its package."""
 
 from pathlib import Path
 

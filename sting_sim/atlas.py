@@ -20,9 +20,11 @@ Tissue is the argmax of (CSF = 1 - GM - WM, GM, WM) inside the brain mask (T1 > 
 filled), except that CSF probability >= 0.4 already counts as CSF (the template is smooth enough
 that thin sulci never win the argmax). Deep nuclei are found by shape, not by connectivity: in the
 template the putamen and thalamus join the cortical ribbon through the insula and claustrum.
-Connectivity is the face neighbours (4 in 2-D, 6 in 3-D); speck sizes count pixels or voxels.
-In 3-D more CSF reaches the outside than in a slice, so fewer spaces count as ventricles. Needs
-nilearn (the `atlas` extra) and reads only files inside its package."""
+Whether CSF is enclosed (ventricle) or reaches the outside (sulcal) is judged within each coronal
+plane, in 3-D as in a slice: in 3-D the template's ventricles reach the basal cisterns through
+thin channels and would otherwise all be sulcal CSF. Every other rule is n-D (face neighbours,
+balls, 3-D distances). Speck sizes count pixels, or voxels connected within a coronal plane.
+Needs nilearn (the `atlas` extra) and reads only files inside its package."""
 
 from pathlib import Path
 
@@ -95,9 +97,12 @@ def classify(t1, gm, wm, x_mm, z_mm) -> np.ndarray:
     csf = brain & ((tissue == 0) | (csf_p >= CSF_MIN_P))
     grey, white = brain & ~csf & (tissue == 1), brain & ~csf & (tissue == 2)
 
-    labels, _ = ndi.label(csf | ~brain)
+    # Enclosure is judged within each coronal plane (axes 0 and 1): in 3-D the template's
+    # ventricles reach the cisterns through thin channels and would all count as sulcal CSF.
+    in_plane = _in_plane_structure(t1.ndim)
+    labels, _ = ndi.label(csf | ~brain, structure=in_plane)
     sulcal = csf & np.isin(labels, np.unique(labels[~brain]))
-    ventricles = _drop_specks(csf & ~sulcal, min_px=4)
+    ventricles = _drop_specks(csf & ~sulcal, min_px=4, structure=in_plane)
     sulcal |= csf & ~ventricles  # enclosed specks are cut sulci, not ventricles
     wide_csf = ndi.binary_opening(sulcal, structure=ball(2.5))
     near_ventricle = ndi.distance_transform_edt(~ventricles) <= 3.0
@@ -135,8 +140,16 @@ def _deep_nuclei(grey: np.ndarray, brain: np.ndarray, ball) -> np.ndarray:
     return ndi.binary_dilation(deep, structure=ball(1.5), iterations=3, mask=grey)
 
 
-def _drop_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
-    labels, n = ndi.label(mask)
+def _in_plane_structure(ndim: int) -> np.ndarray:
+    """Face-neighbour connectivity along axes 0 and 1 only (the coronal plane in slice order)."""
+    structure = ndi.generate_binary_structure(ndim, 1)
+    structure[(1, 1) + (slice(None),) * (ndim - 2)] = False
+    structure[(1,) * ndim] = True
+    return structure
+
+
+def _drop_specks(mask: np.ndarray, min_px: int, structure=None) -> np.ndarray:
+    labels, n = ndi.label(mask, structure=structure)
     sizes = ndi.sum(mask, labels, index=np.arange(1, n + 1))
     return np.isin(labels, 1 + np.flatnonzero(sizes >= min_px))
 

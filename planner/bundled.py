@@ -1,4 +1,4 @@
-"""The bundled probe models, maps and scenarios. The checkout's data/ and models/ folders ship
+"""The bundled probe models, maps, risk volume and scenarios. The checkout's data/ and models/ folders ship
 inside the wheel as planner/data and planner/models (see pyproject.toml); in a checkout or an
 editable install they are found beside the package instead."""
 
@@ -18,6 +18,7 @@ MODELS = _bundled("models")
 SCENARIOS = DATA / "scenarios"
 DEFAULT_PROBE = MODELS / "sting_4mm.toml"
 DEFAULT_MAP = DATA / "maps" / "mni_coronal_y-8.png"
+MNI_RISK_VOLUME = DATA / "volumes" / "mni152_risk.nii.gz"
 DEFAULT_SCENARIO = SCENARIOS / "default.toml"
 
 

@@ -175,11 +175,17 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"override the scenario's {name} [{unit}]")
     p.set_defaults(func=_cmd_montecarlo)
 
-    p = sub.add_parser("riskmap", help="build a risk map from an MNI152 coronal slice (atlas extra)",
-                       description="Build a six-level risk map from the MNI ICBM152 2009a template "
-                                   "bundled with nilearn (pip install -e '.[atlas]').")
-    p.add_argument("--mni-y", type=float, required=True, metavar="Y", help="coronal slice, MNI y [mm]")
-    p.add_argument("--out", required=True, metavar="PNG", help="output PNG (a .toml sidecar is written beside it)")
+    p = sub.add_parser("riskmap", help="build a risk map (PNG) or a risk volume (NIfTI)",
+                       description="Build a six-level risk map from a coronal slice of the MNI ICBM152 2009a "
+                                   "template bundled with nilearn (pip install -e '.[atlas]'), the template's "
+                                   "3-D risk volume, or a risk volume from your own label volume.")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--mni-y", type=float, metavar="Y", help="coronal slice, MNI y [mm] (--out PNG)")
+    mode.add_argument("--volume", action="store_true", help="the whole template in 3-D at 1 mm (--out NIfTI)")
+    mode.add_argument("--nifti", metavar="LABELS", help="integer label volume (.nii/.nii.gz), with --labels")
+    p.add_argument("--labels", metavar="MAP", help="TOML mapping labels to level names (schema sting-labels/1)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="output: a PNG (a .toml sidecar is written beside it) or a .nii/.nii.gz volume")
     p.set_defaults(func=_cmd_riskmap)
     return parser
 

@@ -1,4 +1,5 @@
-"""`sting-sim riskmap`: build a risk map from an MNI152 coronal slice (the atlas extra)."""
+"""`sting-sim riskmap`: build a risk map from an MNI152 coronal slice, the MNI152 risk volume
+(both the atlas extra), or a risk volume from a user's label volume and label map."""
 
 from pathlib import Path
 
@@ -9,6 +10,15 @@ from planner.riskmap import LEVELS, save_riskmap
 
 
 def run(args) -> int:
+    """Dispatch on the mode: --mni-y (PNG), --volume or --nifti/--labels (NIfTI)."""
+    if args.nifti or args.volume:
+        return _run_volume(args)
+    if args.labels:
+        raise InputError("--labels goes with --nifti LABELS.nii.gz")
+    return _run_slice(args)
+
+
+def _run_slice(args) -> int:
     """Build the slice at --mni-y and write PNG + sidecar atomically."""
     from sting_sim import atlas
 
@@ -21,3 +31,43 @@ def run(args) -> int:
     print(f"wrote {out} ({atlas.SIZE_PX} x {atlas.SIZE_PX} mm) and {out.with_suffix('.toml').name}; "
           f"pixels per level: {', '.join(str(c) for c in counts)}")
     return 0
+
+
+def _run_volume(args) -> int:
+    """Build the MNI152 volume (--volume) or map --nifti's labels through --labels; write --out."""
+    from planner.volume import check_nifti_path, risk_volume_bytes
+
+    out = check_nifti_path(args.out)
+    if args.volume:
+        from sting_sim import atlas
+
+        volume = atlas.build_risk_volume()
+    else:
+        volume = _labels_to_risk(args.nifti, args.labels)
+    data = risk_volume_bytes(volume, gzipped=out.name.lower().endswith(".gz"))
+    _write(out, data)
+    counts = np.bincount(volume.levels.ravel(), minlength=256)[list(LEVELS)]
+    shape = " x ".join(map(str, volume.grid.shape))
+    print(f"wrote {out} ({shape} voxels of {' x '.join(f'{s:g}' for s in volume.grid.voxel_sizes_mm)} mm); "
+          f"voxels per level: {', '.join(str(c) for c in counts)}")
+    return 0
+
+
+def _labels_to_risk(nifti, labels_toml):
+    from planner.labels import apply_label_map, load_label_map
+    from planner.volume import RiskVolume, read_nifti_integers
+
+    if not labels_toml:
+        raise InputError("--nifti needs --labels MAP.toml (integer label -> level name)")
+    label_map = load_label_map(labels_toml)
+    labels, grid = read_nifti_integers(nifti, "label volume")
+    return RiskVolume(levels=apply_label_map(labels, label_map, str(nifti)), grid=grid)
+
+
+def _write(out: Path, data: bytes) -> None:
+    from planner.io import atomic_write_bytes
+
+    try:
+        atomic_write_bytes(out, data)
+    except OSError as exc:
+        raise InputError(f"cannot write --out {out}: {exc.strerror or exc}") from None

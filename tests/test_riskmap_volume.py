@@ -1,0 +1,140 @@
+"""`sting-sim riskmap --volume` and `--nifti LABELS --labels MAP`: risk volumes as a user makes them."""
+
+import time
+
+import numpy as np
+import pytest
+
+from planner.bundled import MNI_RISK_VOLUME
+from planner.volume import load_risk_volume
+from tests.conftest import assert_one_line_error
+from tests.test_volume import AFFINES
+
+nib = pytest.importorskip("nibabel")
+
+MAP = '''schema = "sting-labels/1"
+[labels]
+0 = "Avoid"
+2 = "Accessible"
+3 = "common"
+4 = "AVOID"
+43 = "Avoid"
+'''
+LEVEL_OF = {0: 255, 2: 0, 3: 51, 4: 255, 43: 255}
+
+
+def write_nifti(path, data, aff, qform=True):
+    img = nib.Nifti1Image(data, None)
+    if qform:  # a qform cannot hold a singular affine
+        img.set_qform(aff, code=1)
+    img.set_sform(aff, code=1)
+    nib.save(img, path)
+    return path
+
+
+def aseg(shape=(6, 7, 8), seed=0, labels=(0, 2, 3, 4, 43)):
+    return np.random.default_rng(seed).choice(np.array(labels, np.int16), shape)
+
+
+def test_committed_volume_is_what_riskmap_builds(cli, tmp_path):
+    t0 = time.perf_counter()
+    out = cli("riskmap", "--volume", "--out", tmp_path / "v.nii.gz")
+    assert out.returncode == 0, out.stderr
+    assert time.perf_counter() - t0 < 60
+    built, committed = load_risk_volume(tmp_path / "v.nii.gz"), load_risk_volume(MNI_RISK_VOLUME)
+    assert np.array_equal(built.levels, committed.levels) and built.grid == committed.grid
+    assert set(np.unique(committed.levels)) == {0, 51, 102, 153, 204, 255}
+    assert MNI_RISK_VOLUME.stat().st_size < 1_000_000
+
+
+def test_the_bundled_volume_is_in_mni_space():
+    vol = load_risk_volume(MNI_RISK_VOLUME)
+    assert np.array_equal(vol.grid.affine[:3, :3], np.eye(3))
+    # MNI (x, y, z) [mm]: lateral ventricles, the septum between them, deep white matter, outside the head
+    points = [[-6, 0, 18], [6, -20, 18], [0, 0, 18], [-27, 0, 18], [0, 0, 84]]
+    ijk = np.round(vol.grid.world_to_voxel(points)).astype(int)
+    assert vol.levels[tuple(ijk.T)].tolist() == [255, 255, 153, 0, 255]
+
+
+@pytest.mark.parametrize("name", ["anisotropic", "flipped", "oblique", "oblique flipped"])
+@pytest.mark.parametrize("suffix", [".nii", ".nii.gz"])
+def test_labels_become_levels_on_the_input_grid(cli, tmp_path, name, suffix):
+    labels = aseg()
+    src = write_nifti(tmp_path / "aseg.nii.gz", labels, AFFINES[name])
+    (tmp_path / "map.toml").write_text(MAP)
+    out = cli("riskmap", "--nifti", src, "--labels", tmp_path / "map.toml", "--out", tmp_path / f"risk{suffix}")
+    assert out.returncode == 0, out.stderr
+    risk, inp = nib.load(tmp_path / f"risk{suffix}"), nib.load(src)
+    assert risk.shape == inp.shape and np.array_equal(risk.affine, inp.affine)
+    assert risk.get_data_dtype() == np.uint8
+    assert np.array_equal(np.asarray(risk.dataobj), np.vectorize(LEVEL_OF.get)(labels))
+
+
+def test_default_covers_unnamed_labels_and_whole_floats_are_labels(cli, tmp_path):
+    labels = aseg(labels=(2, 7, 1000)).astype(np.float32)
+    src = write_nifti(tmp_path / "seg.nii", labels, AFFINES["anisotropic"])
+    (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\ndefault = "Careful"\n[labels]\n2 = "Warning"\n')
+    out = cli("riskmap", "--nifti", src, "--labels", tmp_path / "map.toml", "--out", tmp_path / "r.nii.gz")
+    assert out.returncode == 0, out.stderr
+    levels = load_risk_volume(tmp_path / "r.nii.gz").levels
+    assert np.array_equal(levels, np.where(labels == 2, 153, 102))
+
+
+def bad_inputs(tmp_path):
+    """(name -> (argv, words)) for every kind of bad input, files built in tmp_path."""
+    good_map = tmp_path / "map.toml"
+    good_map.write_text(MAP)
+    good = write_nifti(tmp_path / "good.nii.gz", aseg(), AFFINES["oblique"])
+    (tmp_path / "png.nii.gz").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(500))
+    files = {
+        "4d": write_nifti(tmp_path / "4d.nii.gz", np.zeros((4, 4, 4, 3), np.int16), np.eye(4)),
+        "singular": write_nifti(tmp_path / "sing.nii.gz", aseg(), np.diag([1.0, 1.0, 0.0, 1.0]), qform=False),
+        "floats": write_nifti(tmp_path / "f.nii.gz", aseg().astype(np.float32) + 0.5, np.eye(4)),
+        "unmapped": write_nifti(tmp_path / "u.nii.gz", np.arange(6 * 7 * 8, dtype=np.int16).reshape(6, 7, 8),
+                                np.eye(4)),
+    }
+    maps = {
+        "level": 'schema = "sting-labels/1"\n[labels]\n0 = "Forbidden"\n',
+        "malformed": 'schema = "sting-labels/1"\n[labels\n',
+        "schema": 'schema = "sting-labels/2"\n[labels]\n0 = "Avoid"\n',
+        "key": 'schema = "sting-labels/1"\n[labels]\nventricle = "Avoid"\n',
+    }
+    for k, text in maps.items():
+        (tmp_path / f"{k}.toml").write_text(text)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    run = lambda nifti, lab=good_map, out=tmp_path / "out.nii.gz": (  # noqa: E731
+        ["riskmap", "--nifti", nifti, "--labels", lab, "--out", out])
+    return {
+        "not nifti": (run(tmp_path / "png.nii.gz"), "not a readable NIfTI file"),
+        "missing": (run(tmp_path / "none.nii.gz"), "label volume not found"),
+        "4-D": (run(files["4d"]), "expected a 3-D volume, got shape (4, 4, 4, 3)"),
+        "singular affine": (run(files["singular"]), "not invertible"),
+        "non-integer": (run(files["floats"]), "not whole numbers"),
+        "unmapped": (run(files["unmapped"]), "331 labels have no level in the label map and it sets no default: "
+                                             "1, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, ..."),
+        "level name": (run(good, tmp_path / "level.toml"), "unknown level name 'Forbidden'"),
+        "malformed toml": (run(good, tmp_path / "malformed.toml"), "malformed TOML"),
+        "wrong schema": (run(good, tmp_path / "schema.toml"), "schema must be 'sting-labels/1'"),
+        "non-integer key": (run(good, tmp_path / "key.toml"), "label 'ventricle' in [labels] is not an integer"),
+        "unwritable out": (run(good, out=blocker / "out.nii.gz"), "cannot write --out"),
+        "out suffix": (run(good, out=tmp_path / "out.png"), "--out must name a .nii or .nii.gz file"),
+        "no labels": (["riskmap", "--nifti", good, "--out", tmp_path / "out.nii.gz"], "--nifti needs --labels"),
+        "volume and nifti": (["riskmap", "--volume", "--nifti", good, "--out", tmp_path / "o.nii"], "not allowed with"),
+        "volume and mni-y": (["riskmap", "--volume", "--mni-y", "-8", "--out", tmp_path / "o.nii"], "not allowed with"),
+        "labels alone": (["riskmap", "--mni-y", "-8", "--labels", good_map, "--out", tmp_path / "o.png"],
+                         "--labels goes with --nifti"),
+    }
+
+
+CASES = ["not nifti", "missing", "4-D", "singular affine", "non-integer", "unmapped", "level name", "malformed toml",
+         "wrong schema", "non-integer key", "unwritable out", "out suffix", "no labels", "volume and nifti",
+         "volume and mni-y", "labels alone"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_input_gives_one_line_exit_2_and_no_file(cli, tmp_path, case):
+    argv, words = bad_inputs(tmp_path)[case]
+    before = set(tmp_path.rglob("*"))
+    assert_one_line_error(cli(*argv), words)
+    assert set(tmp_path.rglob("*")) == before

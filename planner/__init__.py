@@ -1,7 +1,8 @@
 """sting-sim's planning library: risk maps, configuration space, curvature-polynomial paths.
 
-numpy, scipy and OpenCV only; it never imports Drake. Units are mm, rad and 1/mm throughout, in
-the world frame described in `planner.frame`. The front door:
+numpy, scipy and OpenCV (and nibabel for risk volumes, loaded on use); it never imports Drake.
+Units are mm, rad and 1/mm throughout, in the world frame described in `planner.frame` (3-D:
+`planner.frame3d`). The front door:
 
     from planner import Workspace, plan
     ws = Workspace.from_scenario("default")      # or Workspace(riskmap, probe)
@@ -22,6 +23,9 @@ _EXPORTS = {
     "LEVELS": "planner.riskmap", "LEVEL_NAMES": "planner.riskmap", "RiskMap": "planner.riskmap",
     "load_riskmap": "planner.riskmap",
     "load_scenario": "planner.scenario",
+    "VoxelGrid": "planner.frame3d", "RiskVolume": "planner.volume", "load_risk_volume": "planner.volume",
+    "save_risk_volume": "planner.volume", "ClearanceField3D": "planner.cspace3d",
+    "build_clearance_field_3d": "planner.cspace3d",
     "SpiralResult": "planner.spiral", "solve_cubic": "planner.spiral", "solve_cubic_batch": "planner.spiral",
     "Workspace": "planner.workspace", "plan": "planner.workspace", "plan_many": "planner.workspace",
 }

@@ -93,6 +93,8 @@ def bad_inputs(tmp_path):
         "unmapped": write_nifti(tmp_path / "u.nii.gz", np.arange(6 * 7 * 8, dtype=np.int16).reshape(6, 7, 8),
                                 np.eye(4)),
     }
+    files["mgh"] = tmp_path / "seg.mgz"
+    nib.save(nib.MGHImage(aseg().astype(np.int32), np.eye(4)), files["mgh"])
     maps = {
         "level": 'schema = "sting-labels/1"\n[labels]\n0 = "Forbidden"\n',
         "malformed": 'schema = "sting-labels/1"\n[labels\n',
@@ -124,12 +126,15 @@ def bad_inputs(tmp_path):
         "volume and mni-y": (["riskmap", "--volume", "--mni-y", "-8", "--out", tmp_path / "o.nii"], "not allowed with"),
         "labels alone": (["riskmap", "--mni-y", "-8", "--labels", good_map, "--out", tmp_path / "o.png"],
                          "--labels goes with --nifti"),
+        "volume and labels": (["riskmap", "--volume", "--labels", good_map, "--out", tmp_path / "o.nii"],
+                              "--labels goes with --nifti"),
+        "mgh": (run(files["mgh"]), "not a NIfTI file (nibabel reads it as MGHImage)"),
     }
 
 
 CASES = ["not nifti", "missing", "4-D", "singular affine", "non-integer", "unmapped", "level name", "malformed toml",
          "wrong schema", "non-integer key", "unwritable out", "out suffix", "no labels", "volume and nifti",
-         "volume and mni-y", "labels alone"]
+         "volume and mni-y", "labels alone", "volume and labels", "mgh"]
 
 
 @pytest.mark.parametrize("case", CASES)

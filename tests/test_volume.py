@@ -58,6 +58,10 @@ def test_trilinear_gradient_is_exact_against_central_differences(name):
     points = grid.voxel_to_world(ijk)
     value, grad = grid.trilinear_with_gradient(field, points)
     assert np.allclose(value, grid.sample_trilinear(field, points), atol=1e-12)
+    beyond = grid.voxel_to_world(rng.uniform(-3, 10, (200, 3)))  # held at the faces by both
+    assert np.allclose(grid.trilinear_with_gradient(field, beyond)[0], grid.sample_trilinear(field, beyond), atol=1e-12)
+    points = np.vstack([points, beyond])
+    grad = grid.trilinear_with_gradient(field, points)[1]
     h = 1e-6
     for axis in range(3):
         step = np.zeros(3)

@@ -11,11 +11,9 @@ from planner.riskmap import LEVELS, save_riskmap
 
 def run(args) -> int:
     """Dispatch on the mode: --mni-y (PNG), --volume or --nifti/--labels (NIfTI)."""
-    if args.nifti or args.volume:
-        return _run_volume(args)
-    if args.labels:
+    if args.labels and not args.nifti:
         raise InputError("--labels goes with --nifti LABELS.nii.gz")
-    return _run_slice(args)
+    return _run_volume(args) if args.nifti or args.volume else _run_slice(args)
 
 
 def _run_slice(args) -> int:

@@ -26,11 +26,14 @@ NIFTI_SUFFIXES = (".nii", ".nii.gz")
 
 @dataclass(frozen=True)
 class RiskVolume:
-    """Six-level risk voxels `levels` (uint8, shape grid.shape) on `grid`."""
+    """Six-level risk voxels `levels` (uint8, shape grid.shape) on `grid`. `frame_header` is the
+    NIfTI header the grid was read from, if any: saving copies its qform and sform verbatim, so
+    the written affine is bit for bit the one read (not re-encoded from `grid.affine`)."""
 
     levels: np.ndarray
     grid: VoxelGrid
     path: Path | None = field(default=None, compare=False)
+    frame_header: object = field(default=None, compare=False, repr=False)
 
     @property
     def avoid(self) -> np.ndarray:
@@ -56,9 +59,9 @@ def _nibabel():
     return nibabel
 
 
-def read_nifti_integers(path, what: str = "volume") -> tuple[np.ndarray, VoxelGrid]:
-    """The voxels of a 3-D NIfTI file as int64 (I, J, K) and its grid; InputError on any problem
-    listed in the module docstring."""
+def read_nifti_integers(path, what: str = "volume"):
+    """(voxels as int64 (I, J, K), VoxelGrid, nibabel header) of a 3-D NIfTI file; InputError on
+    any problem listed in the module docstring."""
     nib = _nibabel()
     path = Path(path)
     if not path.is_file():
@@ -75,7 +78,7 @@ def read_nifti_integers(path, what: str = "volume") -> tuple[np.ndarray, VoxelGr
         data = np.asarray(img.dataobj).reshape(shape)
     except Exception as exc:
         raise InputError(f"{path}: could not read the voxels ({type(exc).__name__}: {_one_line(exc)})") from None
-    return _whole_numbers(data, path), grid
+    return _whole_numbers(data, path), grid, img.header
 
 
 def _check_shape(shape, path) -> tuple[int, int, int]:
@@ -107,9 +110,9 @@ def _one_line(exc) -> str:
 
 def load_risk_volume(path) -> RiskVolume:
     """Read a risk volume NIfTI (voxels only the six levels); InputError on any problem."""
-    data, grid = read_nifti_integers(path, "risk volume")
+    data, grid, header = read_nifti_integers(path, "risk volume")
     check_level_values(data, str(path))
-    return RiskVolume(levels=data.astype(np.uint8), grid=grid, path=Path(path))
+    return RiskVolume(levels=data.astype(np.uint8), grid=grid, path=Path(path), frame_header=header)
 
 
 def check_nifti_path(path, option: str = "--out") -> Path:
@@ -121,15 +124,28 @@ def check_nifti_path(path, option: str = "--out") -> Path:
 
 
 def risk_volume_bytes(volume: RiskVolume, gzipped: bool) -> bytes:
-    """The volume as NIfTI-1 bytes (uint8, mm; qform and sform both the grid's affine)."""
+    """The volume as NIfTI-1 bytes (uint8, mm; qform and sform both the grid's affine, or both
+    copied from `volume.frame_header`)."""
     nib = _nibabel()
     check_levels(volume.levels, "risk volume", ndim=3)
     img = nib.Nifti1Image(volume.levels, volume.grid.affine)
     img.set_qform(volume.grid.affine, code=1)
     img.set_sform(volume.grid.affine, code=1)
+    if volume.frame_header is not None:
+        _copy_frame(volume.frame_header, img.header)
     img.header.set_xyzt_units("mm")
     raw = img.to_bytes()
     return gzip.compress(raw, compresslevel=9, mtime=0) if gzipped else raw
+
+
+_FRAME_FIELDS = ("qform_code", "quatern_b", "quatern_c", "quatern_d", "qoffset_x", "qoffset_y", "qoffset_z",
+                 "sform_code", "srow_x", "srow_y", "srow_z")
+
+
+def _copy_frame(source, target) -> None:
+    for key in _FRAME_FIELDS:
+        target[key] = source[key]
+    target["pixdim"][:4] = source["pixdim"][:4]  # qfac and the voxel sizes the qform uses
 
 
 def save_risk_volume(volume: RiskVolume, path) -> None:

@@ -70,6 +70,17 @@ def test_labels_become_levels_on_the_input_grid(cli, tmp_path, name, suffix):
     assert np.array_equal(np.asarray(risk.dataobj), np.vectorize(LEVEL_OF.get)(labels))
 
 
+def test_a_qform_only_oblique_input_keeps_its_affine_bit_for_bit(cli, tmp_path):
+    img = nib.Nifti1Image(aseg(), None)
+    img.set_qform(AFFINES["oblique flipped"], code=1)
+    img.set_sform(None, code=0)
+    nib.save(img, tmp_path / "q.nii")
+    (tmp_path / "map.toml").write_text(MAP)
+    out = cli("riskmap", "--nifti", tmp_path / "q.nii", "--labels", tmp_path / "map.toml", "--out", tmp_path / "r.nii")
+    assert out.returncode == 0, out.stderr
+    assert np.array_equal(nib.load(tmp_path / "r.nii").affine, nib.load(tmp_path / "q.nii").affine)
+
+
 def test_default_covers_unnamed_labels_and_whole_floats_are_labels(cli, tmp_path):
     labels = aseg(labels=(2, 7, 1000)).astype(np.float32)
     src = write_nifti(tmp_path / "seg.nii", labels, AFFINES["anisotropic"])

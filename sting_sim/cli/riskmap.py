@@ -58,8 +58,8 @@ def _labels_to_risk(nifti, labels_toml):
     if not labels_toml:
         raise InputError("--nifti needs --labels MAP.toml (integer label -> level name)")
     label_map = load_label_map(labels_toml)
-    labels, grid = read_nifti_integers(nifti, "label volume")
-    return RiskVolume(levels=apply_label_map(labels, label_map, str(nifti)), grid=grid)
+    labels, grid, header = read_nifti_integers(nifti, "label volume")
+    return RiskVolume(levels=apply_label_map(labels, label_map, str(nifti)), grid=grid, frame_header=header)
 
 
 def _write(out: Path, data: bytes) -> None:

@@ -89,7 +89,6 @@ def classify(t1, gm, wm, x_mm, z_mm) -> np.ndarray:
     further axis is free (3-D: MNI y). `x_mm` and `z_mm` are the MNI x and z [mm] of the cell
     centres along axes 1 and 0 (they place the interhemispheric fissure).
     """
-    ball = lambda radius_mm: ball_kernel(radius_mm, t1.ndim).astype(bool)  # noqa: E731 (1 mm cells)
     brain = _fill_holes(t1 > 0.1)
     csf_p = np.clip(1.0 - gm - wm, 0.0, 1.0)
     tissue = np.argmax(np.stack([csf_p, gm, wm]), axis=0)  # 0 CSF, 1 GM, 2 WM
@@ -104,9 +103,9 @@ def classify(t1, gm, wm, x_mm, z_mm) -> np.ndarray:
     sulcal = csf & np.isin(labels, np.unique(labels[~brain]))
     ventricles = _drop_specks(csf & ~sulcal, min_px=4, structure=in_plane)
     sulcal |= csf & ~ventricles  # enclosed specks are cut sulci, not ventricles
-    wide_csf = ndi.binary_opening(sulcal, structure=ball(2.5))
+    wide_csf = ndi.binary_opening(sulcal, structure=_ball(2.5, t1.ndim))
     near_ventricle = ndi.distance_transform_edt(~ventricles) <= 3.0
-    deep_nuclei = _deep_nuclei(grey, brain, ball)
+    deep_nuclei = _deep_nuclei(grey, brain)
     cortex = grey & ~deep_nuclei
     near_nuclei = ndi.distance_transform_edt(~deep_nuclei) <= 3.0
 
@@ -122,6 +121,11 @@ def classify(t1, gm, wm, x_mm, z_mm) -> np.ndarray:
     return levels
 
 
+def _ball(radius_mm: float, ndim: int) -> np.ndarray:
+    """Boolean disk (2-D) or ball (3-D) structuring element on the 1 mm grid."""
+    return ball_kernel(radius_mm, ndim).astype(bool)
+
+
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
     """`mask` with every background component that does not touch the array's border filled
     (what ndi.binary_fill_holes does, by one labelling instead of iterated dilations)."""
@@ -130,14 +134,14 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
     return mask | ~np.isin(labels, np.unique(faces[faces > 0]))
 
 
-def _deep_nuclei(grey: np.ndarray, brain: np.ndarray, ball) -> np.ndarray:
+def _deep_nuclei(grey: np.ndarray, brain: np.ndarray) -> np.ndarray:
     """Thick grey matter deep inside the brain: survives an opening with a 3 mm disk/ball (the
     cortical ribbon does not), lies over 12 mm inside the brain outline, then grown back within
     grey matter by up to 3 mm."""
-    thick = ndi.binary_opening(grey, structure=ball(3.5))
+    thick = ndi.binary_opening(grey, structure=_ball(3.5, grey.ndim))
     deep = thick & (ndi.distance_transform_edt(brain) > DEEP_NUCLEI_DEPTH_MM)
     deep = _drop_specks(deep, min_px=12)
-    return ndi.binary_dilation(deep, structure=ball(1.5), iterations=3, mask=grey)
+    return ndi.binary_dilation(deep, structure=_ball(1.5, grey.ndim), iterations=3, mask=grey)
 
 
 def _in_plane_structure(ndim: int) -> np.ndarray:

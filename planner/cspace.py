@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from planner.errors import InputError
 from planner.frame import Grid
 from planner.riskmap import RiskMap
 
@@ -56,9 +57,13 @@ def configuration_space(avoid: np.ndarray, clearance_mm: float, mm_per_px: float
 def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceField:
     """Distance field and configuration space of `riskmap` for required clearance D_c [mm].
 
-    A map with no Avoid pixel gets a distance larger than its diagonal everywhere.
+    A map with no Avoid pixel gets a distance larger than its diagonal everywhere. InputError
+    when D_c is not smaller than the map (its dilation kernel would be larger than the map).
     """
     grid = riskmap.grid
+    if not clearance_mm < min(grid.width_mm, grid.height_mm):
+        raise InputError(f"the required clearance {clearance_mm:g} mm is not smaller than the map "
+                         f"({grid.width_mm:g} x {grid.height_mm:g} mm)")
     avoid = riskmap.avoid
     if avoid.any():
         distance = distance_transform_edt(~avoid, sampling=grid.mm_per_px)

@@ -8,7 +8,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from planner.errors import InputError
-from planner.io import read_toml
+from planner.io import finite_float, read_toml
+from planner.limits import MAX_CONTROL_ERROR_MM, MAX_PROBE_DIAMETER_MM
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,7 @@ class ProbeModel:
 
 
 _NUMBERS = [f.name for f in fields(ProbeModel) if f.name != "name"]
+_MAXIMA = {"outer_diameter_mm": MAX_PROBE_DIAMETER_MM, "control_error_mm": MAX_CONTROL_ERROR_MM}
 
 
 def load_probe(path) -> ProbeModel:
@@ -40,17 +42,21 @@ def load_probe(path) -> ProbeModel:
     path = Path(path)
     data = read_toml(path, "probe model")
     sources = data.pop("sources", {})
+    if not isinstance(sources, dict):
+        raise InputError(f"{path}: [sources] must be a table of citations")
     data.pop("schema", None)
     unknown = set(data) - {"name", *_NUMBERS}
     if unknown:
         raise InputError(f"{path}: unknown keys {sorted(unknown)}")
     for key in _NUMBERS:
-        value = data.get(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{path}: {key} must be a number, got {value!r}")
-        if not math.isfinite(value) or value <= 0 or (key == "gain_uncertainty" and value >= 1):
-            raise InputError(f"{path}: {key} must be positive and finite (gain_uncertainty below 1), got {value!r}")
+        value = finite_float(data.get(key), f"{path}: {key}")
+        if value <= 0:
+            raise InputError(f"{path}: {key} must be positive, got {value!r}")
+        if key == "gain_uncertainty" and value >= 1:
+            raise InputError(f"{path}: gain_uncertainty must be below 1, got {value!r}")
+        if value > _MAXIMA.get(key, math.inf):
+            raise InputError(f"{path}: {key} {value!r} mm is beyond the limit of {_MAXIMA[key]!r} mm")
         if key not in sources:
             raise InputError(f"{path}: {key} has no entry in [sources] (a citation or \"assumed\")")
-        data[key] = float(value)
+        data[key] = value
     return ProbeModel(name=str(data.get("name", path.stem)), **{k: data[k] for k in _NUMBERS})

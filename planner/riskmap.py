@@ -7,6 +7,7 @@ The sidecar `NAME.toml` beside `NAME.png` may set `mm_per_px` (default 1.0), `le
 """
 
 import hashlib
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,12 +16,14 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.frame import Grid
-from planner.io import atomic_write_bytes, read_toml
+from planner.io import atomic_write_bytes, finite_float, read_input_bytes, read_toml
+from planner.limits import MAX_MAP_SIDE_PX, MAX_MM_PER_PX, MIN_MAP_SIDE_PX, MIN_MM_PER_PX
 
 LEVELS = (0, 51, 102, 153, 204, 255)
 LEVEL_NAMES = ("Accessible", "Common", "Careful", "Warning", "Dangerous", "Avoid")
 AVOID = 255
 _SIDECAR_KEYS = {"mm_per_px", "level_names", "provenance"}
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,13 @@ class RiskMap:
         data = self.path.read_bytes() if self.path else self.levels.tobytes()
         return hashlib.sha256(data).hexdigest()
 
+    def sidecar_sha256(self) -> str | None:
+        """Hash of the sidecar NAME.toml beside the PNG, None when there is none (or no file)."""
+        sidecar = self.path.with_suffix(".toml") if self.path else None
+        if sidecar is None or not sidecar.is_file():
+            return None
+        return hashlib.sha256(sidecar.read_bytes()).hexdigest()
+
 
 def check_levels(levels: np.ndarray, where: str) -> None:
     """Raise InputError unless `levels` is a 2-D uint8 array holding only the six levels."""
@@ -71,13 +81,24 @@ def check_levels(levels: np.ndarray, where: str) -> None:
 def load_riskmap(png_path) -> RiskMap:
     """Read a risk map PNG and its optional TOML sidecar; raise InputError on any problem."""
     png_path = Path(png_path)
-    if not png_path.is_file():
-        raise InputError(f"risk map not found: {png_path}")
-    levels = cv2.imread(str(png_path), cv2.IMREAD_UNCHANGED)
+    data = read_input_bytes(png_path, "risk map")
+    check_png_size(data, str(png_path))
+    levels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if levels is None:
-        raise InputError(f"{png_path}: not a readable image file")
+        raise InputError(f"{png_path}: not a readable image file (a corrupt PNG)")
     check_levels(levels, str(png_path))
     return RiskMap(levels=levels, path=png_path, **_read_sidecar(png_path.with_suffix(".toml")))
+
+
+def check_png_size(data: bytes, where: str) -> None:
+    """InputError unless `data` starts like a PNG whose width and height (its IHDR chunk, bytes
+    16-24) lie within the map limits: checked before the image is decoded into memory."""
+    if data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR":
+        raise InputError(f"{where}: not a readable image file: not a PNG (risk maps are 8-bit greyscale PNGs)")
+    width, height = struct.unpack(">II", data[16:24])
+    if not (MIN_MAP_SIDE_PX <= width <= MAX_MAP_SIDE_PX and MIN_MAP_SIDE_PX <= height <= MAX_MAP_SIDE_PX):
+        raise InputError(f"{where}: {width} x {height} px is outside the map size limits "
+                         f"({MIN_MAP_SIDE_PX} to {MAX_MAP_SIDE_PX} px a side)")
 
 
 def _read_sidecar(toml_path: Path) -> dict:
@@ -89,10 +110,10 @@ def _read_sidecar(toml_path: Path) -> dict:
         raise InputError(f"{toml_path}: unknown keys {sorted(unknown)}; allowed: {sorted(_SIDECAR_KEYS)}")
     out = {}
     if "mm_per_px" in meta:
-        mm = meta["mm_per_px"]
-        if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not np.isfinite(mm) or mm <= 0:
-            raise InputError(f"{toml_path}: mm_per_px must be a positive number, got {mm!r}")
-        out["mm_per_px"] = float(mm)
+        mm = finite_float(meta["mm_per_px"], f"{toml_path}: mm_per_px")
+        if not MIN_MM_PER_PX <= mm <= MAX_MM_PER_PX:
+            raise InputError(f"{toml_path}: mm_per_px must be a positive pixel size in [{MIN_MM_PER_PX:g}, {MAX_MM_PER_PX:g}] mm, got {mm!r}")
+        out["mm_per_px"] = mm
     if "level_names" in meta:
         names = meta["level_names"]
         if not (isinstance(names, list) and len(names) == 6 and all(isinstance(n, str) for n in names)):

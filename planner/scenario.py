@@ -24,7 +24,7 @@ from pathlib import Path
 from planner.cspace import ClearanceField
 from planner.errors import InputError
 from planner.fan import METHODS, PlanQuery
-from planner.io import read_toml
+from planner.io import finite_float, read_toml
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
@@ -65,11 +65,7 @@ class Scenario:
 
 def _typed(value, kind, where):
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise InputError(f"{where} must be finite, got {value!r}")
-        return float(value)
+        return finite_float(value, where)
     if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
         raise InputError(f"{where} must be an integer, got {value!r}")
     if not isinstance(value, kind):

@@ -1,0 +1,78 @@
+"""Resource limits on input, in one place. Each is checked at the boundary (a loader or the
+command line) before anything is allocated, and the error names the limit.
+
+They are far beyond any real use, and low enough that no input can exhaust the machine's memory
+or run for hours: a bad value fails in a second with one line instead.
+"""
+
+from planner.errors import InputError
+
+# Files read (JSON, TOML, PNG): the bundled ones are < 1 MB; a 4096 x 4096 map PNG is < 17 MB.
+MAX_INPUT_FILE_BYTES = 64 * 1024 * 1024
+
+# Risk maps: a 4096 x 4096 px map (16 M px) already takes ~0.5 GB for its distance fields, and
+# at 0.05 mm/px a 4096 px side is 20 cm, a whole head; a map needs 2 px for bilinear sampling.
+MAX_MAP_SIDE_PX = 4096
+MIN_MAP_SIDE_PX = 2
+
+# Pixel size [mm/px]: MRI and CT resolve 0.2 .. 2 mm; finer than 0.05 mm or coarser than 10 mm is a
+# unit mistake (a sidecar written in metres or micrometres).
+MIN_MM_PER_PX = 0.05
+MAX_MM_PER_PX = 10.0
+
+# Probe [mm]: neurosurgical probes are 1 .. 5 mm wide with a few mm of control error; the clearance
+# D_c becomes a dilation kernel of D_c / mm_per_px pixels, so it must stay small.
+MAX_PROBE_DIAMETER_MM = 20.0
+MAX_CONTROL_ERROR_MM = 20.0
+
+# Planned path length [mm]: a brain is ~ 200 mm across; a path of 2 m is not a path into it.
+MAX_PATH_LENGTH_MM = 2000.0
+MAX_PATH_COEFFS = 10  # kappa(s) polynomials of order <= 9 (the planner's max_order)
+
+# A closed-loop run: at most this many controller periods (200 000 x 0.05 s = 2.8 h of insertion,
+# about a minute of wall time and 30 MB of log), which bounds speed from below: speed >=
+# 1.5 length / (period * steps).
+MAX_SIM_STEPS = 200_000
+MIN_SIM_STEPS = 10  # and at least this many, for a path to follow and a log to score
+
+# Insertion per controller period [mm]: 1 mm (20 mm/s at 20 Hz); beyond it the law's discrete
+# steps and the clearance check between samples no longer describe the path followed.
+MAX_STEP_MM = 1.0
+
+# Feedback bandwidth [rad/mm]: errors decay over 1/omega mm of insertion, 1 mm to 1 m.
+MIN_OMEGA = 1e-3
+MAX_OMEGA = 1.0
+
+# Tracker noise std: an EM tracker errs by ~0.5 mm and 1 deg; 10 mm or 30 deg is no tracker.
+MAX_NOISE_MM = 10.0
+MAX_NOISE_DEG = 30.0
+
+# Actuation delay [s]: a delay is a buffer of delay / period samples; seconds of delay already
+# make any feedback law useless.
+MAX_DELAY_S = 5.0
+
+# Monte Carlo: runs per controller (each ~1 s; a million is 12 days on one core) and local worker
+# processes (each loads Drake, ~0.3 GB).
+MAX_RUNS = 1_000_000
+MAX_JOBS = 256
+
+# Seeds: numpy accepts any non-negative int, but a 400-digit one is a typing accident.
+MAX_SEED = 2**63 - 1
+
+# spiral postures [mm]: within a kilometre of the origin, so that S^4 and x + dx stay well inside
+# a float's range and precision.
+MAX_COORDINATE_MM = 1e6
+
+# spiral --batch: entries in one file (each solve takes ~0.1 ms batched).
+MAX_BATCH_ENTRIES = 1_000_000
+
+
+def check_at_most(what: str, value: float, limit: float, unit: str = "") -> None:
+    """InputError '<what> <value> <unit> is beyond the limit of <limit> <unit>' when value > limit."""
+    if value > limit:
+        unit = f" {unit}" if unit else ""
+        raise InputError(f"{what} {_fmt(value)}{unit} is beyond the limit of {_fmt(limit)}{unit}")
+
+
+def _fmt(value) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"

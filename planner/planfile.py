@@ -13,8 +13,9 @@ import numpy as np
 
 from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
-from planner.fan import PlanResult
-from planner.io import read_json
+from planner.fan import VIOLATIONS, PlanResult
+from planner.io import finite_float, read_json
+from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
@@ -54,8 +55,9 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
         "scenario": scenario_name,
         "units": UNITS,
         "frame": FRAME,
-        "map": {"file": str(riskmap.path) if riskmap.path else None, "sha256": riskmap.sha256(),
-                "mm_per_px": riskmap.mm_per_px, "shape": list(riskmap.levels.shape)},
+        "map": {"file": str(riskmap.path.resolve()) if riskmap.path else None, "sha256": riskmap.sha256(),
+                "sidecar_sha256": riskmap.sidecar_sha256(), "mm_per_px": riskmap.mm_per_px,
+                "shape": list(riskmap.levels.shape)},
         "probe": probe.name,
         "constraints": {"kappa_max": q.kappa_max, "dkappa_max": q.dkappa_max,
                         "clearance_mm": q.clearance_mm, "probe_diameter_mm": probe.outer_diameter_mm,
@@ -71,9 +73,14 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
     }
 
 
+STATUSES = ("feasible", *VIOLATIONS, "no_convergence")
+
+
 @dataclass(frozen=True)
 class LoadedPlan:
-    """What a follower needs from plan.json: the selected path, the limits and the map."""
+    """What a follower needs from plan.json, checked: the selected path and its arrival heading
+    theta_T [rad] and peak |kappa| [1/mm], the target (x, y) [mm], the limits, the map, the
+    selected path as sampled (x, y) [mm], and every candidate that has a path as (status, path)."""
 
     record: dict
     path: CurvaturePath
@@ -82,37 +89,135 @@ class LoadedPlan:
     clearance_mm: float
     map_file: Path | None
     map_sha256: str
+    map_sidecar_sha256: str | None
+    map_mm_per_px: float
+    target: tuple[float, float]
+    theta_T: float
+    peak_kappa: float
+    sampled_xy: tuple[np.ndarray, np.ndarray]
+    candidates: list[tuple[str, CurvaturePath]]
 
 
 def read_plan(path) -> LoadedPlan:
-    """Read and check a plan.json; InputError for a missing, corrupt or wrong-schema file or a
-    plan with no selected path."""
+    """Read and check a plan.json; InputError (one line, naming the field) for a missing, corrupt
+    or wrong-schema file, a missing, null or non-finite field, or a `selected` that is not the
+    index of a feasible candidate."""
     path = Path(path)
     rec = read_json(path, "plan")
     if not isinstance(rec, dict) or rec.get("schema") != SCHEMA:
         got = rec.get("schema") if isinstance(rec, dict) else type(rec).__name__
         raise InputError(f"{path}: not a {SCHEMA} plan (schema {got!r})")
-    try:
-        sel = rec["selected"]
-        if sel is None:
-            raise InputError(f"{path}: the plan has no selected path (no feasible candidate)")
-        cand = rec["candidates"][sel]
-        start = rec["start"]
-        coeffs = np.array(cand["coeffs"], float)
-        length = float(cand["length"])
-        pose = (float(start["x"]), float(start["y"]), float(start["theta"]))
-        cons = rec["constraints"]
-        limits = float(cons["kappa_max"]), float(cons["dkappa_max"]), float(cons["clearance_mm"])
-        map_file = rec["map"]["file"]
-        sha = str(rec["map"]["sha256"])
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise InputError(f"{path}: malformed plan: missing or bad field {exc}") from None
-    values = [*coeffs, length, *pose, *limits]
-    if coeffs.ndim != 1 or len(coeffs) < 2 or not all(math.isfinite(v) for v in values) or length <= 0:
-        raise InputError(f"{path}: the selected candidate has invalid coefficients or length")
+    f = _Fields(path)
+    start = f.numbers(rec, "start", ("x", "y", "theta", "kappa"))
+    target = f.numbers(rec, "target", ("x", "y", "kappa"))
+    cons = f.numbers(rec, "constraints", ("kappa_max", "dkappa_max", "clearance_mm"))
+    if min(cons) <= 0:
+        raise InputError(f"{path}: malformed plan: constraints must be positive, got {cons}")
+    map_rec = f.table(rec, "map")
+    map_file = f.optional_str(map_rec, "map.file")
+    sha = f.string(map_rec, "map.sha256")
+    sidecar_sha = f.optional_str(map_rec, "map.sidecar_sha256")
+    mm_per_px = f.number(map_rec.get("mm_per_px"), "map.mm_per_px")
+    cands = rec.get("candidates")
+    if not isinstance(cands, list) or not cands:
+        raise InputError(f"{path}: malformed plan: 'candidates' must be a non-empty list")
+    sel = _selected(rec.get("selected"), cands, path)
+    pose = start[:3]
+    paths = [_candidate_path(pose, f.candidate(cands, i), f, i) for i in range(len(cands))]
+    lines = [(cands[i]["status"], p) for i, p in enumerate(paths) if p is not None]
+    chosen, chosen_path = cands[sel], paths[sel]
+    if chosen_path is None:
+        raise InputError(f"{path}: malformed plan: the selected candidate #{sel} has no path")
+    theta_T = f.number(chosen.get("theta_T"), f"candidates[{sel}].theta_T")
+    peak = f.number(chosen.get("max_abs_kappa"), f"candidates[{sel}].max_abs_kappa")
+    sampled = f.table(rec, "path")
+    xy = tuple(f.array(sampled.get(k), f"path.{k}") for k in ("x", "y"))
+    if len(xy[0]) != len(xy[1]) or len(xy[0]) < 2:
+        raise InputError(f"{path}: malformed plan: path.x and path.y must be lists of equal length >= 2")
     map_path = None
     if map_file:
         map_path = Path(map_file)
         if not map_path.is_absolute():
             map_path = (path.parent / map_path).resolve()
-    return LoadedPlan(rec, CurvaturePath(pose, coeffs, length), *limits, map_path, sha)
+    return LoadedPlan(rec, chosen_path, *cons, map_path, sha, sidecar_sha, mm_per_px, target[:2], theta_T, peak,
+                      xy, lines)
+
+
+def _selected(sel, cands: list, path: Path) -> int:
+    """The index of the selected candidate: an int (not a bool) in range, naming a feasible one."""
+    if sel is None:
+        raise InputError(f"{path}: the plan has no selected path (no feasible candidate)")
+    if isinstance(sel, bool) or not isinstance(sel, int) or not 0 <= sel < len(cands):
+        raise InputError(f"{path}: malformed plan: 'selected' must be a candidate index 0..{len(cands) - 1}, "
+                         f"got {sel!r}")
+    status = cands[sel].get("status") if isinstance(cands[sel], dict) else None
+    if status != "feasible":
+        raise InputError(f"{path}: malformed plan: the selected candidate #{sel} is not feasible "
+                         f"(status {status!r})")
+    return sel
+
+
+def _candidate_path(pose, cand: dict, f: "_Fields", i: int) -> CurvaturePath | None:
+    """The candidate's path, None when it has no coefficients (a solve that did not converge)."""
+    if cand.get("coeffs") is None:
+        return None
+    coeffs = f.array(cand["coeffs"], f"candidates[{i}].coeffs")
+    if not 2 <= len(coeffs) <= MAX_PATH_COEFFS:
+        raise InputError(f"{f.path}: malformed plan: candidates[{i}].coeffs must have 2 to {MAX_PATH_COEFFS} "
+                         f"coefficients, got {len(coeffs)}")
+    length = f.number(cand.get("length"), f"candidates[{i}].length")
+    if not 0 < length <= MAX_PATH_LENGTH_MM:
+        raise InputError(f"{f.path}: malformed plan: candidates[{i}].length {length:g} mm is outside "
+                         f"(0, {MAX_PATH_LENGTH_MM:g}] mm (the path length limit)")
+    return CurvaturePath(pose, coeffs, length)
+
+
+@dataclass(frozen=True)
+class _Fields:
+    """Typed getters for plan.json fields; each error is one line naming the file and the field."""
+
+    path: Path
+
+    def _bad(self, where: str, what: str, value):
+        text = repr(value) if len(repr(value)) <= 40 else type(value).__name__
+        return InputError(f"{self.path}: malformed plan: {where} must be {what}, got {text}")
+
+    def number(self, value, where: str) -> float:
+        try:
+            return finite_float(value, where)
+        except InputError:
+            raise self._bad(where, "a finite number", value) from None
+
+    def table(self, rec: dict, key: str) -> dict:
+        value = rec.get(key)
+        if not isinstance(value, dict):
+            raise self._bad(f"'{key}'", "an object", value)
+        return value
+
+    def numbers(self, rec: dict, key: str, names) -> tuple[float, ...]:
+        table = self.table(rec, key)
+        return tuple(self.number(table.get(n), f"{key}.{n}") for n in names)
+
+    def string(self, rec: dict, where: str) -> str:
+        value = rec.get(where.split(".")[-1])
+        if not isinstance(value, str):
+            raise self._bad(where, "a string", value)
+        return value
+
+    def optional_str(self, rec: dict, where: str) -> str | None:
+        key = where.split(".")[-1]
+        if key not in rec:
+            raise self._bad(where, "present (a string or null; plan again with this version)", None)
+        return None if rec[key] is None else self.string(rec, where)
+
+    def array(self, value, where: str) -> np.ndarray:
+        if not isinstance(value, list):
+            raise self._bad(where, "a list of numbers", value)
+        return np.array([self.number(v, where) for v in value], float)
+
+    def candidate(self, cands: list, i: int) -> dict:
+        c = cands[i]
+        if not isinstance(c, dict) or c.get("status") not in STATUSES:
+            got = c.get("status") if isinstance(c, dict) else c
+            raise self._bad(f"candidates[{i}].status", f"one of {', '.join(STATUSES)}", got)
+        return c

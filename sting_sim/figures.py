@@ -16,9 +16,12 @@ STATUS_COLOURS = {"feasible": "#2ca02c", "curvature": "#ff7f0e", "curvature_rate
 SELECTED_COLOUR = "#00e5ff"
 
 
-def save_figure(fig, path) -> None:
+def save_figure(fig, path, run_id: str | None = None) -> None:
+    """Save as PNG atomically; `run_id` goes into the PNG's Description text (to tell which
+    command drew it)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    metadata = {"Description": f"sting-sim run {run_id}"} if run_id else None
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata=metadata)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
@@ -82,7 +85,7 @@ def _legend(ax, result):
     ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
 
 
-def plan_figure(result, riskmap, field_, path, title="") -> None:
+def plan_figure(result, riskmap, field_, path, title="", run_id: str | None = None) -> None:
     """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max."""
     fig, (ax_map, ax_k) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.1, 1]})
     draw_map(ax_map, riskmap, field_, _window(result))
@@ -106,7 +109,7 @@ def plan_figure(result, riskmap, field_, path, title="") -> None:
     ax_k.set_title("curvature along each candidate")
     ax_k.legend(loc="lower left", fontsize=8)
     ax_k.grid(alpha=0.3)
-    save_figure(fig, path)
+    save_figure(fig, path, run_id)
 
 
 def weights_figure(results, riskmap, field_, path) -> None:
@@ -154,6 +157,12 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     save_figure(fig, path)
 
 
+def _finite(values) -> np.ndarray:
+    """The finite values (a run that left the map early may score inf or NaN)."""
+    v = np.array(values, float)
+    return v[np.isfinite(v)]
+
+
 def montecarlo_figure(rows, per_controller, path) -> None:
     """montecarlo.png: histograms of final error, tracking error and clearance per controller,
     and success rates with their Wilson 95 % intervals."""
@@ -164,8 +173,8 @@ def montecarlo_figure(rows, per_controller, path) -> None:
               ("max_tracking_error_mm", "max tracking error [mm]", None),
               ("min_clearance_mm", "minimum clearance [mm]", None)]
     for ax, (key, label, budget) in zip(axes.ravel(), panels):
-        values = [np.array([r[key] for r in rows if r["controller"] == n and key in r], float) for n in names]
-        finite = np.concatenate([v for v in values if len(v)]) if any(len(v) for v in values) else np.zeros(1)
+        values = [_finite([r[key] for r in rows if r["controller"] == n and key in r]) for n in names]
+        finite = np.concatenate(values) if any(len(v) for v in values) else np.zeros(1)
         bins = np.linspace(finite.min(), finite.max() + 1e-9, 30)
         for n, v in zip(names, values):
             ax.hist(v, bins=bins, alpha=0.55, color=colours[n], label=n)
@@ -177,8 +186,8 @@ def montecarlo_figure(rows, per_controller, path) -> None:
         ax.grid(alpha=0.3)
     ax = axes[1, 1]
     rates = [per_controller[n]["success_rate"] or 0.0 for n in names]
-    lo = [r - per_controller[n]["wilson95"][0] for n, r in zip(names, rates)]
-    hi = [per_controller[n]["wilson95"][1] - r for n, r in zip(names, rates)]
+    lo = [max(0.0, r - per_controller[n]["wilson95"][0]) for n, r in zip(names, rates)]  # error bars >= 0
+    hi = [max(0.0, per_controller[n]["wilson95"][1] - r) for n, r in zip(names, rates)]
     ax.bar(names, rates, color=[colours[n] for n in names], yerr=[lo, hi], capsize=8)
     for i, n in enumerate(names):
         ax.text(i, 0.03, f"{per_controller[n]['passed']}/{per_controller[n]['runs']}", ha="center", fontsize=9)

@@ -9,8 +9,10 @@ depends on the thread count, which differs between a shell, a process pool and a
 distributed scheduler (--scheduler); no scheduling of our own.
 """
 
+import contextlib
 import math
 import signal
+import threading
 from dataclasses import dataclass, fields, replace
 from functools import lru_cache
 
@@ -18,6 +20,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from planner.errors import InputError
+from planner.io import finite_float
+from planner.limits import MAX_DELAY_S, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
 from planner.scenario import Scenario
 
 SCHEMA = "sting-montecarlo/1"
@@ -52,12 +56,14 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
     if unknown:
         raise InputError(f"{where}: unknown key(s) {sorted(unknown)} in [montecarlo]; allowed: {list(SPREAD_NAMES)}")
     values = {**table, **{k: v for k, v in overrides.items() if v is not None}}
+    values = {key: finite_float(v, f"montecarlo.{key}") for key, v in values.items()}
     for key, v in values.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"montecarlo.{key} must be a finite number, got {v!r}")
         if v < 0:
             raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
-    return Spreads(**{k: float(v) for k, v in values.items()})
+    for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
+                             ("noise_deg", MAX_NOISE_DEG, "deg")):
+        check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
+    return Spreads(**values)
 
 
 @dataclass(frozen=True)
@@ -115,9 +121,26 @@ def _context(scenario_path: str):
 
 
 def run_task(task: Task) -> dict:
-    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric."""
+    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric. A run
+    that raises (say, a registration error that starts the tip off the map) becomes a failed row
+    whose `error` names the exception, so one bad draw never aborts a study."""
     with threadpool_limits(limits=1):
-        return _run_task(task)
+        try:
+            return _run_task(task)
+        except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
+            error = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+            return {**_draw_row(task), "planned": not task.replan, "passed": False, "reached_target": False,
+                    "end_reason": f"error: {error}", "error": error}
+
+
+def _draw_row(task: Task) -> dict:
+    """The CSV columns that describe the run's draws."""
+    d = task.draw
+    return {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
+            "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
+            "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
+            "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
+            "noise_seed": d.noise_seed, "planned": True}
 
 
 def _run_task(task: Task) -> dict:
@@ -132,11 +155,7 @@ def _run_task(task: Task) -> dict:
     d, sp = task.draw, task.spreads
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
     path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
-    row = {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
-           "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
-           "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
-           "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
-           "noise_seed": d.noise_seed, "planned": True}
+    row = _draw_row(task)
     if task.replan:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
         chosen = plan(shifted, riskmap, field_).selected_candidate if riskmap.grid.contains(*target) else None
@@ -153,14 +172,16 @@ def _run_task(task: Task) -> dict:
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (default 95 %); (0, 1) when n = 0."""
+    """Wilson score interval for a binomial proportion (default 95 %); (0, 1) when n = 0. The
+    bounds are held to [0, p] and [p, 1] exactly: at p = 0 or 1 float rounding would otherwise put
+    one a few 1e-17 on the wrong side."""
     if n == 0:
         return 0.0, 1.0
     p = successes / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 PERCENTILE_METRICS = ("max_tracking_error_mm", "rms_tracking_error_mm", "final_position_error_mm",
@@ -193,6 +214,22 @@ def summarise(rows: list[dict], controllers: list[str]) -> dict:
     return out
 
 
+@contextlib.contextmanager
+def sigint_deferred():
+    """While inside, Ctrl-C only sets the yielded threading.Event (to be checked between runs)
+    instead of raising KeyboardInterrupt wherever Python happens to be: raised inside a Drake
+    callback, pybind11 would turn it into another exception. Off the main thread, a no-op."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
 
@@ -205,9 +242,7 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tu
         if scheduler:
             _execute_dask(tasks, scheduler, rows, progress)
         elif jobs == 1:
-            for t in tasks:
-                rows.append(run_task(t))
-                progress()
+            _execute_serial(tasks, rows, progress)
         else:
             _execute_processes(tasks, jobs, rows, progress)
         interrupted = False
@@ -215,6 +250,16 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tu
         interrupted = True
     order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
     return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted
+
+
+def _execute_serial(tasks, rows, progress):
+    """In this process; Ctrl-C is noticed between runs (KeyboardInterrupt), never inside one."""
+    with sigint_deferred() as stop:
+        for t in tasks:
+            if stop.is_set():
+                raise KeyboardInterrupt
+            rows.append(run_task(t))
+            progress()
 
 
 def _execute_processes(tasks, jobs, rows, progress):

@@ -101,6 +101,8 @@ def _animate(meshcat, log, probe_diameter_mm):
     bounds = np.linspace(0, len(log.t) - 1, BODY_SEGMENTS + 1).astype(int)
     for j in range(BODY_SEGMENTS):
         a, b = bounds[j], bounds[j + 1] + 1
+        if b - a < 2:  # a run that ended at its first sample has no body to draw
+            continue
         v, f = _ribbon(log.x[a:b], log.y[a:b], probe_diameter_mm, DEPTH["body"])
         meshcat.SetTriangleMesh(f"/body/{j}", v, f, Rgba(1.0, 0.55, 0.1, 0.55))
     meshcat.StartRecording(FPS, False)

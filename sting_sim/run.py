@@ -10,7 +10,9 @@ from pydrake.systems.analysis import Simulator, SimulatorStatus
 from controllers.laws import ActuatorModel, make_law
 from controllers.reference import PathReference
 from planner.curvature_path import CurvaturePath
+from planner.errors import InputError
 from planner.frame import Grid
+from planner.limits import MAX_SIM_STEPS, MIN_SIM_STEPS, MAX_STEP_MM, check_at_most
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances, build_closed_loop
 from sting_sim.plant import TipParams
@@ -58,11 +60,27 @@ def tip_params(probe: ProbeModel, speed: float, dist: Disturbances) -> TipParams
                      kappa_disturbance=dist.kappa_disturbance)
 
 
+def check_run_size(length_mm: float, speed_mm_s: float, period_s: float) -> None:
+    """InputError unless the run, TIME_MARGIN times the insertion time length / speed, takes at
+    most MAX_SIM_STEPS controller periods (a too slow speed would run for hours and fill memory)
+    and inserts at most MAX_STEP_MM a period."""
+    check_at_most("the insertion speed", speed_mm_s, MAX_STEP_MM / period_s, "mm/s")
+    steps = TIME_MARGIN * length_mm / speed_mm_s / period_s
+    if steps < MIN_SIM_STEPS:
+        raise InputError(f"a {length_mm:.3g} mm path at {speed_mm_s:g} mm/s takes {steps:.3g} controller steps, "
+                         f"fewer than the {MIN_SIM_STEPS} a run needs")
+    if not steps <= MAX_SIM_STEPS:
+        slowest = TIME_MARGIN * length_mm / (period_s * MAX_SIM_STEPS)
+        raise InputError(f"a {length_mm:.1f} mm path at {speed_mm_s:g} mm/s takes {steps:.3g} controller steps, "
+                         f"beyond the limit of {MAX_SIM_STEPS}: the speed must be at least {slowest:.3g} mm/s")
+
+
 def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConfig = RunConfig(),
              disturbances: Disturbances = Disturbances(), reference: PathReference | None = None) -> SimLog:
     """Follow `path` from its start pose (plus the registration error) with the configured
     controller, the offset starting at the planned start curvature."""
     speed = config.speed or probe.speed_mm_s
+    check_run_size(path.length, speed, config.period_s)
     reference = reference or PathReference(path)
     duration = TIME_MARGIN * path.length / speed
     law = make_law(config.controller, config.omega)

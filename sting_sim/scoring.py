@@ -15,6 +15,8 @@ def closest_approach(log: SimLog, target_xy) -> tuple[float, int, float]:
     """Smallest distance [mm] from the logged tip path (linear between samples) to the target,
     with the sample index before it and the fraction along that segment."""
     px, py = log.x - target_xy[0], log.y - target_xy[1]
+    if len(px) < 2:  # a run that ended at its first sample
+        return float(np.hypot(px[0], py[0])), 0, 0.0
     dx, dy = np.diff(log.x), np.diff(log.y)
     seg2 = np.maximum(dx * dx + dy * dy, 1e-300)
     t = np.clip(-(px[:-1] * dx + py[:-1] * dy) / seg2, 0.0, 1.0)

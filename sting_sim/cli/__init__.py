@@ -7,7 +7,9 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from planner.errors import InputError
-from sting_sim.cli.args import parse_floats
+from sting_sim.cli.args import parse_floats, integer
+
+INTERRUPTED_EXIT = 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -80,7 +82,7 @@ def _add_disturbance_options(p) -> None:
     p.add_argument("--noise-mm", type=float, default=0.0, metavar="S", help="tip position noise std [mm]")
     p.add_argument("--noise-deg", type=float, default=0.0, metavar="S", help="tip heading noise std [deg]")
     p.add_argument("--delay", type=float, default=0.0, metavar="S", help="actuation delay [s]")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed")
+    p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,12 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "montecarlo.png. Spreads come from the scenario's [montecarlo] table; options "
                                    "override them. Exit 130 after Ctrl-C (finished runs kept), 2 on bad input.")
     p.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML")
-    p.add_argument("--runs", type=int, required=True, metavar="N", help="runs per controller")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
+    p.add_argument("--runs", type=integer, required=True, metavar="N", help="runs per controller")
+    p.add_argument("--seed", type=integer, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
     p.add_argument("--controller", action="append", metavar="NAME",
                    help="feedforward, pi or chained; repeat to compare (default: chained)")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=1, metavar="J", help="local worker processes (default 1)")
+    where.add_argument("--jobs", type=integer, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
@@ -179,8 +181,17 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except InputError as exc:
-        print(f"sting-sim: error: {exc}", file=sys.stderr)
+        print(f"sting-sim: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before any work was kept (montecarlo keeps its finished runs itself)
+        print("sting-sim: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
+
+
+def one_line(message: str, limit: int = 2000) -> str:
+    """The message on one line (newlines in a file name or value shown as \\n), at most `limit` characters."""
+    text = message.replace("\r", "\\r").replace("\n", "\\n")
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
 
 
 if __name__ == "__main__":

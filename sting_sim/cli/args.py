@@ -3,6 +3,7 @@
 import math
 
 from planner.errors import InputError
+from planner.limits import MAX_SEED
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
@@ -22,3 +23,22 @@ def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
 def finite_or_none(values):
     """Floats with NaN/inf replaced by None, for JSON (which has no infinity)."""
     return [float(v) if math.isfinite(v) else None for v in values]
+
+
+def integer(text: str) -> int:
+    """An argparse type: an integer, also written as '1e6' or '1000.0' (argparse reports a
+    ValueError as one line, 'invalid integer value'). Range checks come after parsing."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    value = float(text)  # ValueError for text that is not a number
+    if not (math.isfinite(value) and value == int(value)):
+        raise ValueError(text)
+    return int(value)
+
+
+def check_seed(seed: int, what: str = "--seed") -> None:
+    """InputError unless 0 <= seed <= MAX_SEED."""
+    if not 0 <= seed <= MAX_SEED:
+        raise InputError(f"{what} must lie in 0..{MAX_SEED}, got {seed}")

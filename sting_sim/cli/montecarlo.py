@@ -15,23 +15,26 @@ from controllers.laws import LAWS
 from planner.cspace import build_clearance_field
 from planner.errors import InputError
 from planner.fan import plan
-from planner.io import atomic_write_bytes, atomic_write_json
+from planner.io import atomic_write_bytes, atomic_write_json, check_output_dir, output_batch
+from planner.limits import MAX_JOBS, MAX_RUNS, check_at_most
 from planner.probe import load_probe
 from planner.riskmap import load_riskmap
 from planner.scenario import build_query, load_scenario, validate_query
 from sting_sim import montecarlo as mc
+from sting_sim.cli.args import check_seed
 from planner.bundled import DEFAULT_PROBE
 
-INTERRUPTED_EXIT = 130
+from sting_sim.cli import INTERRUPTED_EXIT
 
 
 def _check_args(args) -> list[str]:
     if args.runs < 1:
         raise InputError(f"--runs must be at least 1, got {args.runs}")
-    if args.seed < 0:
-        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    check_at_most("--runs", args.runs, MAX_RUNS)
+    check_seed(args.seed)
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+    check_at_most("--jobs", args.jobs, MAX_JOBS)
     controllers = args.controller or ["chained"]
     for c in controllers:
         if c not in LAWS:
@@ -83,6 +86,8 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args) -> int:
+    out = Path(args.out)
+    check_output_dir(out)
     scenario, spreads, chosen, controllers = prepare(args)
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
@@ -95,14 +100,24 @@ def run(args) -> int:
                "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
                "completed": len(rows), "interrupted": interrupted,
                "per_controller": mc.summarise(rows, controllers)}
-    out = Path(args.out)
-    if rows:
-        write_csv(out / "runs.csv", rows)
-        from sting_sim import figures
-
-        figures.montecarlo_figure(rows, summary["per_controller"], out / "montecarlo.png")
-    atomic_write_json(out / "summary.json", summary)
+    with mc.sigint_deferred() as late:  # a second Ctrl-C while writing must not lose the finished runs
+        names = write_outputs(rows, summary, out)
     print_summary(summary["per_controller"])
-    for name in (("runs.csv", "montecarlo.png") if rows else ()) + ("summary.json",):
+    for name in names:
         print(f"wrote {out / name}")
-    return INTERRUPTED_EXIT if interrupted else 0
+    return INTERRUPTED_EXIT if interrupted or late.is_set() else 0
+
+
+def write_outputs(rows: list[dict], summary: dict, out: Path) -> list[str]:
+    """runs.csv and montecarlo.png (when a run finished) and summary.json, moved into `out`
+    together; returns their names."""
+    from sting_sim import figures
+
+    with output_batch(out) as batch:
+        names = []
+        if rows:
+            write_csv(batch.dir / "runs.csv", rows)
+            figures.montecarlo_figure(rows, summary["per_controller"], batch.dir / "montecarlo.png")
+            names += ["runs.csv", "montecarlo.png"]
+        atomic_write_json(batch.dir / "summary.json", summary)
+    return names + ["summary.json"]

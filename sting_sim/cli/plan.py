@@ -3,16 +3,16 @@ plan.json and plan.png. Exit 0 with a selected path, 3 when no candidate is feas
 
 import math
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from planner.cspace import build_clearance_field
+from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
 from planner.fan import PlanResult, plan
-from planner.io import atomic_write_json
+from planner.io import Batch, atomic_write_json, check_output_dir, output_batch
 from planner.planfile import plan_record
-from planner.probe import load_probe
-from planner.riskmap import load_riskmap
+from planner.probe import ProbeModel, load_probe
+from planner.riskmap import RiskMap, load_riskmap
 from planner.scenario import (Scenario, build_query, linspace_thetas, load_scenario,
                               validate_query, with_overrides)
 from sting_sim.cli.args import parse_floats
@@ -101,21 +101,33 @@ def summary(result: PlanResult) -> str:
             f"max|kappa| {chosen.max_abs_kappa:.5f} /mm")
 
 
-def write_outputs(result, riskmap, field_, probe, scenario, out: Path, weights_figure: bool) -> list[Path]:
+@dataclass(frozen=True)
+class Planned:
+    """A finished plan and what it was planned on."""
+
+    scenario: Scenario
+    riskmap: RiskMap
+    probe: ProbeModel
+    field_: ClearanceField
+    result: PlanResult
+
+
+def write_outputs(planned: Planned, batch: Batch, weights_figure: bool) -> list[str]:
+    """Write plan.json (recording the batch's run id), plan.png (the same id in its PNG metadata)
+    and, if asked, plan_weights.png into the batch folder; return the file names."""
     from sting_sim import figures
 
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    record = plan_record(result, riskmap, probe, scenario.name)
-    figures.plan_figure(result, riskmap, field_, out / "plan.png",
-                        title=f"{scenario.name}: {result.query.method} method")
-    written.append(out / "plan.png")
+    result, riskmap, field_ = planned.result, planned.riskmap, planned.field_
+    record = {**plan_record(result, riskmap, planned.probe, planned.scenario.name), "run_id": batch.run_id}
+    figures.plan_figure(result, riskmap, field_, batch.dir / "plan.png",
+                        title=f"{planned.scenario.name}: {result.query.method} method", run_id=batch.run_id)
+    names = ["plan.json", "plan.png"]
     if weights_figure:
-        figures.weights_figure(_weight_variants(result, riskmap, field_), riskmap, field_, out / "plan_weights.png")
-        written.append(out / "plan_weights.png")
-    atomic_write_json(out / "plan.json", record)
-    written.insert(0, out / "plan.json")
-    return written
+        figures.weights_figure(_weight_variants(result, riskmap, field_), riskmap, field_,
+                               batch.dir / "plan_weights.png")
+        names.append("plan_weights.png")
+    atomic_write_json(batch.dir / "plan.json", record)
+    return names
 
 
 def _weight_variants(result, riskmap, field_):
@@ -130,16 +142,26 @@ def _weight_variants(result, riskmap, field_):
     return variants
 
 
-def plan_and_write(args, table: bool = True) -> PlanResult:
-    """Plan from the command line, print the table (or just the summary) and write the outputs."""
+def plan_and_report(args, table: bool = True) -> Planned:
+    """Plan from the command line and print the table (or just the summary)."""
     scenario, riskmap, probe, field_, query = prepare(args)
     result = plan(query, riskmap, field_)
     if table:
         print(format_table(result))
     print(summary(result))
-    for path in write_outputs(result, riskmap, field_, probe, scenario, Path(args.out), args.weights_figure):
-        print(f"wrote {path}")
-    return result
+    return Planned(scenario, riskmap, probe, field_, result)
+
+
+def plan_and_write(args, table: bool = True) -> PlanResult:
+    """Check --out, plan, print, and move the outputs into --out together."""
+    out = Path(args.out)
+    check_output_dir(out)
+    planned = plan_and_report(args, table)
+    with output_batch(out) as batch:
+        names = write_outputs(planned, batch, args.weights_figure)
+    for name in names:
+        print(f"wrote {out / name}")
+    return planned.result
 
 
 def run(args) -> int:

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import InputError
+from planner.io import check_output_file
 from planner.riskmap import LEVELS, save_riskmap
 
 
@@ -15,6 +16,8 @@ def run(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise InputError(f"--out must name a .png file, got {out}")
+    check_output_file(out)
+    check_output_file(out.with_suffix(".toml"), "--out's sidecar")
     riskmap = atlas.build_riskmap(args.mni_y)
     save_riskmap(riskmap, out)
     counts = np.bincount(riskmap.levels.ravel(), minlength=256)[list(LEVELS)]

@@ -4,7 +4,7 @@ ran but did not pass, 2 on bad input."""
 
 import math
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +14,12 @@ from controllers.reference import PathReference
 from planner.cspace import build_clearance_field
 from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
-from planner.io import atomic_write_json
+from planner.io import atomic_write_json, check_output_dir, output_batch
+from planner.limits import MAX_DELAY_S, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA, check_at_most
 from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import load_riskmap
+from sting_sim.cli.args import check_seed
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
@@ -39,8 +41,10 @@ def disturbances_from_args(args) -> Disturbances:
             raise InputError(f"--{name.replace('_s', '').replace('_', '-')} must be >= 0, got {values[name]}")
     if abs(args.gain_error) >= 1:
         raise InputError(f"--gain-error must lie in (-1, 1), got {args.gain_error}")
-    if args.seed < 0:
-        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    check_at_most("--delay", args.delay, MAX_DELAY_S, "s")
+    check_at_most("--noise-mm", args.noise_mm, MAX_NOISE_MM, "mm")
+    check_at_most("--noise-deg", args.noise_deg, MAX_NOISE_DEG, "deg")
+    check_seed(args.seed)
     return Disturbances(seed=args.seed, **values)
 
 
@@ -48,18 +52,22 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
     speed = probe.speed_mm_s if args.speed is None else args.speed
     if not (math.isfinite(speed) and speed > 0):
         raise InputError(f"--speed must be a positive number of mm/s, got {speed}")
-    if args.omega is not None and not (math.isfinite(args.omega) and args.omega > 0):
-        raise InputError(f"--omega must be a positive bandwidth in rad/mm, got {args.omega}")
+    if args.omega is not None and not MIN_OMEGA <= args.omega <= MAX_OMEGA:
+        raise InputError(f"--omega must be a bandwidth in [{MIN_OMEGA:g}, {MAX_OMEGA:g}] rad/mm, got {args.omega}")
     return RunConfig(controller=args.controller, omega=args.omega, speed=speed)
 
 
 def load_plan_and_map(plan_path):
+    """The checked plan and its map, refused if the map's PNG or sidecar changed since planning."""
     plan = read_plan(plan_path)
     if plan.map_file is None:
         raise InputError(f"{plan_path}: the plan names no map file")
     riskmap = load_riskmap(plan.map_file)
     if riskmap.sha256() != plan.map_sha256:
         raise InputError(f"{plan.map_file} has changed since it was planned on (sha256 differs); plan again")
+    if riskmap.sidecar_sha256() != plan.map_sidecar_sha256 or riskmap.mm_per_px != plan.map_mm_per_px:
+        raise InputError(f"{plan.map_file.with_suffix('.toml')}: the map's sidecar has changed since it was "
+                         f"planned on (mm_per_px {plan.map_mm_per_px:g} then, {riskmap.mm_per_px:g} now); plan again")
     return plan, riskmap
 
 
@@ -89,45 +97,59 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
 
 
 def _candidate_lines(plan: LoadedPlan):
-    rec = plan.record
-    start = (rec["start"]["x"], rec["start"]["y"], rec["start"]["theta"])
     lines = []
-    for c in rec["candidates"]:
-        if c.get("coeffs"):
-            smp = CurvaturePath(start, np.array(c["coeffs"], float), float(c["length"])).sample(1.0)
-            lines.append((c["status"], smp.x, smp.y))
+    for status, path in plan.candidates:
+        smp = path.sample(1.0)
+        lines.append((status, smp.x, smp.y))
     return lines
 
 
 def _window(plan: LoadedPlan, log: SimLog, margin=20.0):
-    xs = np.concatenate([plan.record["path"]["x"], log.x])
-    ys = np.concatenate([plan.record["path"]["y"], log.y])
+    xs = np.concatenate([plan.sampled_xy[0], log.x])
+    ys = np.concatenate([plan.sampled_xy[1], log.y])
     half = max(np.ptp(xs), np.ptp(ys)) / 2 + margin
     cx, cy = (xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2
     return cx - half, cx + half, cy - half, cy + half
 
 
-def run_and_write(plan_path, out: Path, probe: ProbeModel, config: RunConfig, dist: Disturbances) -> dict:
-    """Simulate the plan, write sim.json, tracking.png and recording.html; return the metrics."""
-    from sting_sim import figures
-    from sting_sim.recording import write_recording
+@dataclass(frozen=True)
+class SimRun:
+    """A finished closed-loop run of a plan, with everything its outputs are drawn from."""
 
+    plan: LoadedPlan
+    riskmap: object
+    field_: object
+    reference: PathReference
+    log: SimLog
+    metrics: dict
+    probe: ProbeModel
+    config: RunConfig
+    dist: Disturbances
+
+
+def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances) -> SimRun:
+    """Check the plan and its map, simulate the selected path and score the run (writes nothing)."""
     plan, riskmap = load_plan_and_map(plan_path)
     warn_if_untrackable(plan, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     reference = PathReference(plan.path)
     log = simulate(plan.path, probe, riskmap.grid, config, dist, reference)
-    target = (plan.record["target"]["x"], plan.record["target"]["y"])
-    theta_T = plan.record["candidates"][plan.record["selected"]]["theta_T"]
-    metrics = score(log, reference, field_, probe, target, theta_T, config.speed)
-    out.mkdir(parents=True, exist_ok=True)
-    figures.tracking_figure(log, reference, probe, config.speed, out / "tracking.png",
+    metrics = score(log, reference, field_, probe, plan.target, plan.theta_T, config.speed)
+    return SimRun(plan, riskmap, field_, reference, log, metrics, probe, config, dist)
+
+
+def write_sim(run: SimRun, folder: Path, plan_name) -> None:
+    """Write sim.json (recording `plan_name` as the plan followed), tracking.png and recording.html."""
+    from sting_sim import figures
+    from sting_sim.recording import write_recording
+
+    config, log = run.config, run.log
+    figures.tracking_figure(log, run.reference, run.probe, config.speed, folder / "tracking.png",
                             title=f"{make_law(config.controller, config.omega).name} controller")
-    write_recording(out / "recording.html", riskmap, field_, _candidate_lines(plan),
-                    (np.array(plan.record["path"]["x"]), np.array(plan.record["path"]["y"])), log,
-                    probe.outer_diameter_mm, _window(plan, log))
-    atomic_write_json(out / "sim.json", sim_record(plan_path, plan, log, metrics, probe, config, dist))
-    return metrics
+    write_recording(folder / "recording.html", run.riskmap, run.field_, _candidate_lines(run.plan),
+                    run.plan.sampled_xy, log, run.probe.outer_diameter_mm, _window(run.plan, log))
+    atomic_write_json(folder / "sim.json", sim_record(plan_name, run.plan, log, run.metrics, run.probe, config,
+                                                      run.dist))
 
 
 def print_metrics(metrics: dict, out: Path) -> None:
@@ -151,7 +173,7 @@ def robust_kappa(probe: ProbeModel) -> float:
 
 
 def warn_if_untrackable(plan: LoadedPlan, probe: ProbeModel) -> None:
-    peak = plan.record["candidates"][plan.record["selected"]]["max_abs_kappa"]
+    peak = plan.peak_kappa
     if peak > robust_kappa(probe):
         print(f"sting-sim: note: the plan's peak curvature {peak:.4f} /mm exceeds {robust_kappa(probe):.4f} /mm, "
               f"the most the controller can guarantee across a +-{probe.gain_uncertainty:.0%} tissue gain; "
@@ -159,32 +181,41 @@ def warn_if_untrackable(plan: LoadedPlan, probe: ProbeModel) -> None:
 
 
 def run_simulate(args) -> int:
+    out = Path(args.out)
+    check_output_dir(out)
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
-    out = Path(args.out)
-    metrics = run_and_write(Path(args.plan), out, probe, config, dist)
-    print_metrics(metrics, out)
-    return 0 if metrics["passed"] else NOT_PASSED_EXIT
+    run = run_plan(Path(args.plan), probe, config, dist)
+    with output_batch(out) as batch:
+        write_sim(run, batch.dir, args.plan)
+    print_metrics(run.metrics, out)
+    return 0 if run.metrics["passed"] else NOT_PASSED_EXIT
 
 
 def run_demo(args) -> int:
-    """Plan the default scenario and follow it with the default controller, nominal tissue."""
+    """Plan the default scenario and follow it with the default controller, nominal tissue; all
+    five files are moved into --out together."""
     from types import SimpleNamespace
 
     from sting_sim.cli import plan as plan_cmd
     from planner.bundled import DEFAULT_SCENARIO
 
     out = Path(args.out)
+    check_output_dir(out)
     plan_args = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), out=str(out), map=None,
                                 probe=None, start=None, target=None, theta_range=None, weights=None,
                                 kappa_max=None, method=None, weights_figure=False)
-    result = plan_cmd.plan_and_write(plan_args, table=False)
-    if result.selected is None:
-        raise InputError(f"the default scenario has no feasible path: {result.failure_summary()}")
+    planned = plan_cmd.plan_and_report(plan_args, table=False)
+    if planned.result.selected is None:
+        raise InputError(f"the default scenario has no feasible path: {planned.result.failure_summary()}")
     probe = load_probe(DEFAULT_PROBE)
     config = RunConfig(controller=DEFAULT_LAW, speed=probe.speed_mm_s)
-    metrics = run_and_write(out / "plan.json", out, probe, config, Disturbances())
-    print_metrics(metrics, out)
-    return 0 if metrics["passed"] else NOT_PASSED_EXIT
-
+    with output_batch(out) as batch:
+        names = plan_cmd.write_outputs(planned, batch, weights_figure=False)
+        run = run_plan(batch.dir / "plan.json", probe, config, Disturbances())
+        write_sim(run, batch.dir, out / "plan.json")
+    for name in names:
+        print(f"wrote {out / name}")
+    print_metrics(run.metrics, out)
+    return 0 if run.metrics["passed"] else NOT_PASSED_EXIT

@@ -1,14 +1,14 @@
 """`sting-sim spiral`: solve cubic spirals from the command line, one or a JSON batch."""
 
 import json
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from planner.errors import InputError
-from planner.io import atomic_write_json, read_json
+from planner.io import atomic_write_json, check_output_file, finite_float, read_json
+from planner.limits import MAX_BATCH_ENTRIES, MAX_COORDINATE_MM
 from planner.spiral import SpiralResult, solve_cubic, solve_cubic_batch
 from sting_sim.cli.args import finite_or_none
 
@@ -28,7 +28,14 @@ def result_record(result: SpiralResult) -> dict:
     }
 
 
+def check_scale(start, goal, where: str = "") -> None:
+    """InputError unless both positions lie within MAX_COORDINATE_MM of the origin."""
+    if max(abs(v) for v in (*start[:2], *goal[:2])) > MAX_COORDINATE_MM:
+        raise InputError(f"{where}positions must lie within {MAX_COORDINATE_MM:g} mm of the origin (the limit)")
+
+
 def run_single(start, goal, as_json: bool) -> int:
+    check_scale(start, goal)
     result = solve_cubic(start, goal)
     if not result.success:
         raise InputError(f"spiral not found: {result.message} (after {result.nit} iterations)")
@@ -54,18 +61,21 @@ def _parse_entry(i, entry):
     out = []
     for key in ("start", "goal"):
         v = entry[key]
-        ok = isinstance(v, list) and len(v) == 4 and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
-        if not ok:
+        if not (isinstance(v, list) and len(v) == 4):
             raise InputError(f"entry {i}: '{key}' must be a list of 4 finite numbers [x, y, theta, kappa]")
-        out.append([float(x) for x in v])
+        out.append([finite_float(x, f"entry {i}: '{key}' [x, y, theta, kappa]") for x in v])
+    check_scale(*out, f"entry {i}: ")
     return out
 
 
 def run_batch(in_path: Path, out_path: Path | None) -> int:
+    if out_path is not None:
+        check_output_file(out_path)
     entries = read_json(in_path, "batch file")
     if not isinstance(entries, list):
         raise InputError(f"{in_path}: expected a JSON list of {{'start': [...], 'goal': [...]}} objects")
+    if len(entries) > MAX_BATCH_ENTRIES:
+        raise InputError(f"{in_path}: {len(entries)} entries is beyond the limit of {MAX_BATCH_ENTRIES}")
     records: list = [None] * len(entries)
     valid, starts, goals = [], [], []
     for i, entry in enumerate(entries):

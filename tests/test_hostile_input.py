@@ -1,0 +1,364 @@
+"""Hostile input: every bad file, value or output folder gives one line and exit 2 (or an
+InputError naming it), nothing half-written is left, and a study keeps what it finished."""
+
+import fcntl
+import json
+import struct
+import subprocess
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from planner.errors import InputError
+from planner.io import check_output_dir, check_output_file, finite_float, output_batch, read_json, read_toml
+from tests.conftest import ROOT, assert_one_line_error, run_cli
+
+SCENARIO = ROOT / "data" / "scenarios" / "default.toml"
+MAP = ROOT / "data" / "maps" / "mni_coronal_y-8.png"
+
+
+@pytest.fixture(scope="module")
+def small_plan(tmp_path_factory):
+    """A 4-candidate plan of the default scenario: 3 feasible, 1 colliding."""
+    out = tmp_path_factory.mktemp("small_plan")
+    proc = run_cli("plan", "--scenario", SCENARIO, "--theta-range=-1.63:-1.57:4", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    return out / "plan.json"
+
+
+# --- parsers: numbers beyond a float, deep nesting, odd files --------------------------------
+
+@pytest.mark.parametrize("text, words", [
+    ('{"x": 1' + "0" * 400 + "}", "beyond the range of a float"),
+    ('{"x": 1' + "0" * 5000 + "}", "malformed JSON"),
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ("", "malformed JSON"),
+    ("\xff\xfe binary", "not a UTF-8 text file"),
+])
+def test_read_json_turns_every_parse_failure_into_one_line(tmp_path, text, words):
+    path = tmp_path / "f.json"
+    path.write_bytes(text.encode("latin-1") if text.startswith("\xff") else text.encode())
+    with pytest.raises(InputError, match=words) as info:
+        read_json(path, "test file")
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("x = 1" + "0" * 400, "beyond the range of a float"),
+    ("x = " + "[" * 100_000 + "]" * 100_000, "malformed TOML"),
+    ("x = 1\x00", "malformed TOML"),
+])
+def test_read_toml_turns_every_parse_failure_into_one_line(tmp_path, text, words):
+    path = tmp_path / "f.toml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=words):
+        read_toml(path, "test file")
+
+
+def test_a_folder_or_device_where_a_file_is_expected(tmp_path):
+    with pytest.raises(InputError, match="is a folder, not a file"):
+        read_json(tmp_path, "plan")
+    with pytest.raises(InputError, match="not a regular file"):
+        read_toml("/dev/null", "scenario")
+
+
+@pytest.mark.parametrize("value", [10**400, float("nan"), float("inf"), "1", True, None])
+def test_finite_float_rejects_what_is_not_a_finite_number(value):
+    with pytest.raises(InputError, match="must be a"):
+        finite_float(value, "x")
+
+
+# --- resource limits ------------------------------------------------------------------------
+
+def _png_header_only(path, width, height):
+    """A PNG of width x height black pixels, streamed so that the test never holds the image."""
+    raw = zlib.compressobj(9)
+    row = b"\x00" * (width + 1)
+    body = b"".join(raw.compress(row) for _ in range(height)) + raw.flush()
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", body) + chunk(b"IEND", b""))
+
+
+def test_a_map_beyond_the_size_limit_is_refused_before_decoding(tmp_path):
+    from planner.riskmap import load_riskmap
+
+    _png_header_only(tmp_path / "big.png", 5000, 300)
+    with pytest.raises(InputError, match="5000 x 300 px is outside the map size limits"):
+        load_riskmap(tmp_path / "big.png")
+
+
+def test_a_jpeg_is_not_a_risk_map(tmp_path):
+    from planner.riskmap import load_riskmap
+
+    cv2.imwrite(str(tmp_path / "m.jpg"), np.zeros((10, 10), np.uint8))
+    with pytest.raises(InputError, match="not a PNG"):
+        load_riskmap(tmp_path / "m.jpg")
+
+
+@pytest.mark.parametrize("sidecar, words", [
+    ("mm_per_px = 0.0001", r"in \[0.05, 10\] mm"),
+    ("mm_per_px = 1e300", r"in \[0.05, 10\] mm"),
+    ("mm_per_px = 1" + "0" * 400, "beyond the range of a float"),
+])
+def test_sidecar_pixel_size_limits(tmp_path, sidecar, words):
+    from planner.riskmap import load_riskmap
+
+    cv2.imwrite(str(tmp_path / "m.png"), np.zeros((10, 10), np.uint8))
+    (tmp_path / "m.toml").write_text(sidecar + "\n")
+    with pytest.raises(InputError, match=words):
+        load_riskmap(tmp_path / "m.png")
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("outer_diameter_mm", "1e5", "beyond the limit of 20"),
+    ("control_error_mm", "1e5", "beyond the limit of 20"),
+    ("speed_mm_s", "1" + "0" * 400, "beyond the range of a float"),
+    ("gain_uncertainty", "1.0", "below 1"),
+])
+def test_probe_limits(tmp_path, key, value, words):
+    from planner.probe import load_probe
+
+    text = (ROOT / "models" / "sting_4mm.toml").read_text()
+    lines = [f"{key} = {value}" if line.startswith(f"{key} =") else line for line in text.splitlines()]
+    (tmp_path / "p.toml").write_text("\n".join(lines))
+    with pytest.raises(InputError, match=words):
+        load_probe(tmp_path / "p.toml")
+
+
+def test_clearance_must_be_smaller_than_the_map():
+    from planner.cspace import build_clearance_field
+    from planner.riskmap import RiskMap
+
+    with pytest.raises(InputError, match="not smaller than the map"):
+        build_clearance_field(RiskMap(np.zeros((20, 30), np.uint8)), 25.0)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--speed", "1e-6"], "the speed must be at least"),
+    (["--speed", "1e300"], "beyond the limit of 20 mm/s"),
+    (["--delay", "1e6"], "--delay 1e+06 s is beyond the limit of 5 s"),
+    (["--noise-mm", "1e300"], "beyond the limit of 10 mm"),
+    (["--omega", "1e300"], "--omega must be a bandwidth"),
+    (["--omega", "1e-300"], "--omega must be a bandwidth"),
+    (["--seed", "1" + "0" * 40], "--seed must lie in"),
+])
+def test_simulate_limits_one_line_and_nothing_written(small_plan, tmp_path, args, words):
+    proc = run_cli("simulate", "--plan", small_plan, "--out", tmp_path / "o", *args)
+    assert_one_line_error(proc, words)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--runs", "1e8"], "--runs 100000000 is beyond the limit of 1000000"),
+    (["--runs", "2", "--jobs", "100000"], "--jobs 100000 is beyond the limit of 256"),
+    (["--runs", "2", "--delay-s", "1e6"], "montecarlo.delay_s 1e+06 s is beyond the limit"),
+    (["--runs", "2", "--seed", "1e30"], "--seed must lie in"),
+])
+def test_montecarlo_limits_one_line(tmp_path, args, words):
+    proc = run_cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", tmp_path / "o", *args)
+    assert_one_line_error(proc, words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_spiral_beyond_a_kilometre_is_refused_without_warnings():
+    proc = run_cli("spiral", "--start", "0,0,0,0", "--goal", "1e300,0,0,0")
+    assert_one_line_error(proc, "within 1e+06 mm of the origin")
+
+
+# --- plan.json as read by simulate -----------------------------------------------------------
+
+def _edit(plan, path, value):
+    """Set (or with value ... delete) the field at `path` (keys and indices) of a plan dict."""
+    *head, last = path
+    node = plan
+    for key in head:
+        node = node[key]
+    if value is ...:
+        del node[last]
+    else:
+        node[last] = value
+
+
+def _colliding_index(plan):
+    return next(i for i, c in enumerate(plan["candidates"]) if c["status"] != "feasible")
+
+
+@pytest.mark.parametrize("path, value, words", [
+    (["selected"], -1, "'selected' must be a candidate index"),
+    (["selected"], True, "'selected' must be a candidate index"),
+    (["selected"], 1.0, "'selected' must be a candidate index"),
+    (["selected"], 99, "'selected' must be a candidate index"),
+    (["selected"], "colliding", "is not feasible"),
+    (["start"], ..., "'start' must be an object"),
+    (["start", "x"], None, "start.x must be a finite number"),
+    (["target", "y"], "a", "target.y must be a finite number"),
+    (["constraints", "kappa_max"], ..., "constraints.kappa_max"),
+    (["map"], None, "'map' must be an object"),
+    (["map", "sha256"], None, "map.sha256 must be a string"),
+    (["map", "sidecar_sha256"], ..., "map.sidecar_sha256 must be present"),
+    (["candidates"], [], "'candidates' must be a non-empty list"),
+    (["candidates", "selected", "coeffs"], None, "has no path"),
+    (["candidates", "selected", "coeffs"], [0.0, None], "coeffs must be a finite number"),
+    (["candidates", "selected", "length"], 1e6, "the path length limit"),
+    (["candidates", "selected", "length"], None, "length must be a finite number"),
+    (["candidates", "selected", "theta_T"], None, "theta_T must be a finite number"),
+    (["candidates", "selected", "max_abs_kappa"], ..., "max_abs_kappa must be a finite number"),
+    (["candidates", "colliding", "status"], "bogus", "status must be one of"),
+    (["path"], None, "'path' must be an object"),
+    (["path", "x"], [1.0], "path.x and path.y must be lists of equal length"),
+])
+def test_hand_edited_plans_are_refused_in_one_line(small_plan, tmp_path, path, value, words):
+    from planner.planfile import read_plan
+
+    plan = json.loads(small_plan.read_text())
+    index = {"selected": plan["selected"], "colliding": _colliding_index(plan)}
+    path = [index.get(p, p) if i > 0 else p for i, p in enumerate(path)]
+    _edit(plan, path, _colliding_index(plan) if value == "colliding" else value)
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    with pytest.raises(InputError, match=words) as info:
+        read_plan(tmp_path / "p.json")
+    assert "\n" not in str(info.value)
+
+
+def test_simulate_refuses_a_plan_selecting_a_colliding_candidate_and_writes_nothing(small_plan, tmp_path):
+    plan = json.loads(small_plan.read_text())
+    plan["selected"] = _colliding_index(plan)
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    proc = run_cli("simulate", "--plan", tmp_path / "p.json", "--out", tmp_path / "o")
+    assert_one_line_error(proc, "is not feasible")
+    assert not (tmp_path / "o").exists()
+
+
+def test_simulate_refuses_a_plan_whose_map_sidecar_changed(tmp_path):
+    cv2.imwrite(str(tmp_path / "m.png"), cv2.imread(str(MAP), cv2.IMREAD_UNCHANGED))
+    (tmp_path / "m.toml").write_text("mm_per_px = 1.0\n")
+    proc = run_cli("plan", "--map", tmp_path / "m.png", "--start=110,168,-1.289,0", "--target", "121,85,0",
+                   "--theta-range=-1.63:-1.57:4", "--kappa-max", "0.0065", "--out", tmp_path / "p")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "p" / "plan.json").read_text())["map"]["sidecar_sha256"]
+    (tmp_path / "m.toml").write_text("mm_per_px = 0.5\n")
+    proc = run_cli("simulate", "--plan", tmp_path / "p" / "plan.json", "--out", tmp_path / "o")
+    assert_one_line_error(proc, "sidecar has changed since it was planned on")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_plan_made_with_a_relative_map_path_can_be_followed_from_anywhere(tmp_path):
+    proc = run_cli("plan", "--map", "data/maps/mni_coronal_y-8.png", "--start=110,168,-1.289,0",
+                   "--target", "121,85,0", "--theta-range=-1.63:-1.57:4", "--kappa-max", "0.0065",
+                   "--out", tmp_path / "p", cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(json.loads((tmp_path / "p" / "plan.json").read_text())["map"]["file"]).is_absolute()
+
+
+# --- output folders --------------------------------------------------------------------------
+
+def test_output_checks(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="is a file, not a folder"):
+        check_output_dir(tmp_path / "file")
+    with pytest.raises(InputError, match="is a file, not a folder"):
+        check_output_dir(tmp_path / "file" / "sub")
+    with pytest.raises(InputError, match="cannot write in /proc"):
+        check_output_dir("/proc/sting-sim-out")
+    with pytest.raises(InputError, match="is a folder, not a file"):
+        check_output_file(tmp_path)
+    check_output_dir(tmp_path / "new" / "deeper")
+    assert not (tmp_path / "new").exists() and sorted(tmp_path.iterdir()) == [tmp_path / "file"]
+
+
+def test_a_failed_batch_leaves_nothing_and_a_good_one_moves_every_file(tmp_path):
+    with pytest.raises(RuntimeError):
+        with output_batch(tmp_path / "a" / "b") as batch:
+            (batch.dir / "one.json").write_text("{}")
+            raise RuntimeError("figure failed")
+    assert not (tmp_path / "a").exists()
+    with output_batch(tmp_path / "c") as batch:
+        (batch.dir / "one.json").write_text("{}")
+        (batch.dir / "two.png").write_text("png")
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [".sting-sim.lock", "one.json", "two.png"]
+
+
+@pytest.mark.parametrize("command", [
+    ["plan", "--scenario", SCENARIO],
+    ["simulate", "--plan", "{plan}"],
+    ["demo"],
+    ["montecarlo", "--scenario", SCENARIO, "--runs", "2", "--quiet"],
+])
+@pytest.mark.parametrize("where, words", [("file", "is a file, not a folder"),
+                                          ("file/sub", "is a file, not a folder")])
+def test_every_command_refuses_an_unusable_out_before_working(small_plan, tmp_path, command, where, words):
+    (tmp_path / "file").write_text("keep")
+    args = [str(small_plan) if a == "{plan}" else a for a in command]
+    start = time.monotonic()
+    proc = run_cli(*args, "--out", tmp_path / where)
+    assert_one_line_error(proc, words)
+    assert time.monotonic() - start < 10 and (tmp_path / "file").read_text() == "keep"
+
+
+@pytest.mark.parametrize("args", [
+    ["spiral", "--batch", "{batch}", "--out", "{dir}"],
+    ["riskmap", "--mni-y", "0", "--out", "{file}/x.png"],
+])
+def test_file_outputs_refuse_a_folder_or_a_path_under_a_file(tmp_path, args):
+    (tmp_path / "file").write_text("keep")
+    (tmp_path / "b.json").write_text("[]")
+    subs = {"{batch}": str(tmp_path / "b.json"), "{dir}": str(tmp_path), "{file}": str(tmp_path / "file")}
+    args = [subs.get(a, a) for a in args]
+    args = [a.replace("{file}", str(tmp_path / "file")) for a in args]
+    proc = run_cli(*args)
+    assert_one_line_error(proc, "is a f")
+
+
+def test_two_plans_into_one_folder_never_mix_their_files(tmp_path):
+    """Both commands wait on the folder's lock (held here) with their files ready; once it is
+    released they move theirs in one after the other, so plan.json and plan.png always come from
+    the same command (the run id in plan.json is the one in plan.png's PNG text)."""
+    from PIL import Image
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / ".sting-sim.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        procs = [subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", str(SCENARIO),
+                                   f"--theta-range={r}", "--out", str(out)], cwd=ROOT,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                 for r in ("-1.63:-1.57:4", "-1.65:-1.60:3")]
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            batches = [b for b in out.glob(".sting-sim-batch-*") if (b / "plan.json").exists()]
+            if len(batches) == 2 or any(p.poll() is not None for p in procs):
+                break
+            time.sleep(0.1)
+        time.sleep(0.3)
+        assert not (out / "plan.json").exists() and not (out / "plan.png").exists()
+    for p in procs:
+        assert p.wait(timeout=120) in (0, 3), p.stderr.read()
+    run_id = json.loads((out / "plan.json").read_text())["run_id"]
+    assert Image.open(out / "plan.png").text["Description"] == f"sting-sim run {run_id}"
+    assert not list(out.glob(".sting-sim-batch-*"))
+
+
+# --- messages --------------------------------------------------------------------------------
+
+def test_a_newline_in_a_file_name_stays_on_one_line(tmp_path):
+    proc = run_cli("simulate", "--plan", tmp_path / "bad\nname.json", "--out", tmp_path / "o")
+    assert_one_line_error(proc, "plan not found")
+    assert "bad\\nname.json" in proc.stderr
+
+
+def test_batch_entries_with_huge_numbers_fail_alone(tmp_path):
+    (tmp_path / "in.json").write_text('[{"start": [0, 0, 0, 0], "goal": [1e300, 0, 0, 0]},'
+                                      ' {"start": [0, 0, 0, 0], "goal": [100, 10, 0, 0]}]')
+    proc = run_cli("spiral", "--batch", tmp_path / "in.json", "--out", tmp_path / "out.json")
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    recs = json.loads((tmp_path / "out.json").read_text())
+    assert [r["success"] for r in recs] == [False, True] and "within" in recs[0]["message"]

@@ -98,22 +98,90 @@ def test_draws_depend_only_on_seed_and_run_index():
     assert abs(gains.std() - 0.1) < 0.01 and abs(gains.mean()) < 0.01
 
 
-def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):
+def _interrupt_after_two_runs(tmp_path, *extra, second_interrupt_s=None):
+    """Start a 500-run study, Ctrl-C it once tqdm shows two finished runs (and, if asked, once
+    more `second_interrupt_s` later, while it writes); returns (process, stdout)."""
     proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "montecarlo", "--scenario", str(SCENARIO),
-                             "--runs", "500", "--seed", "2", "--out", str(tmp_path)],
+                             "--runs", "500", "--seed", "2", "--out", str(tmp_path), *extra],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     bar = ""
     deadline = time.monotonic() + 120
-    while not re.search(r"\| *([2-9]|\d\d+)/500", bar) and time.monotonic() < deadline:
+    while not re.search(r"\| *([2-9]|\d\d+)/500", bar) and time.monotonic() < deadline and proc.poll() is None:
         bar += proc.stderr.read(1)  # tqdm's bar: wait until two runs have finished
     proc.send_signal(signal.SIGINT)
+    if second_interrupt_s is not None:
+        time.sleep(second_interrupt_s)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130
+    return proc, stdout
+
+
+def _assert_kept(proc, stdout, tmp_path):
+    assert proc.returncode == 130, stdout
     rows = read_rows(tmp_path / "runs.csv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert 2 <= len(rows) < 500 and summary["interrupted"] and summary["completed"] == len(rows)
     assert summary["per_controller"]["chained"]["runs"] == len(rows)
+    assert (tmp_path / "montecarlo.png").is_file() and not list(tmp_path.glob(".sting-sim-batch-*"))
     assert "interrupted" in stdout
+
+
+def test_ctrl_c_keeps_and_summarises_finished_runs(tmp_path):
+    """In process, Ctrl-C is noticed between runs, never inside Drake (where pybind11 would turn
+    the KeyboardInterrupt into a TypeError and lose every run); a second one while the outputs
+    are written changes nothing."""
+    _assert_kept(*_interrupt_after_two_runs(tmp_path, second_interrupt_s=0.5), tmp_path)
+
+
+def test_ctrl_c_with_worker_processes_keeps_finished_runs(tmp_path):
+    _assert_kept(*_interrupt_after_two_runs(tmp_path, "--jobs", "2"), tmp_path)
+
+
+def test_wilson_bounds_bracket_the_rate_exactly_at_zero_and_one():
+    for n in range(1, 400):
+        for k in (0, n):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
+
+
+def test_figure_of_a_study_where_every_or_no_run_passed(tmp_path):
+    from sting_sim import figures
+    from sting_sim.montecarlo import summarise
+
+    rows = [{"run": i, "controller": c, "passed": c == "chained", "reached_target": True, "planned": True,
+             "final_position_error_mm": 0.1 * i, "max_tracking_error_mm": 0.2, "min_clearance_mm": 5.0,
+             "rms_tracking_error_mm": 0.1, "max_abs_kappa": 0.005, "bound_violations": 0}
+            for c in ("chained", "feedforward") for i in range(10)]
+    summary = summarise(rows, ["chained", "feedforward"])
+    figures.montecarlo_figure(rows, summary, tmp_path / "mc.png")
+    assert (tmp_path / "mc.png").stat().st_size > 10_000
+
+
+def test_a_run_that_raises_becomes_a_failed_row(monkeypatch):
+    from sting_sim import montecarlo
+
+    def boom(task):
+        raise RuntimeError("tip\nstarts off the map")
+
+    monkeypatch.setattr(montecarlo, "_run_task", boom)
+    task = montecarlo.Task(3, "chained", draw(Spreads(), 1, 3), Spreads(), str(SCENARIO), (0.0, 0.0, 0.0),
+                           (0.0, 0.0), 10.0, 0.0, False)
+    row = montecarlo.run_task(task)
+    assert row["run"] == 3 and row["passed"] is False and row["reached_target"] is False
+    assert row["error"] == "RuntimeError: tip starts off the map" and row["end_reason"].startswith("error")
+
+
+def test_runs_that_all_fail_still_give_all_three_files(cli, tmp_path):
+    """A registration error of a metre starts every tip off the map: three failed rows, a 0 %
+    success rate whose Wilson interval starts exactly at 0, and the figure."""
+    proc = mc(cli, tmp_path, "--registration-mm", "1000", runs=3)
+    assert proc.returncode == 0, proc.stderr
+    rows = read_rows(tmp_path / "runs.csv")
+    assert len(rows) == 3 and not any(r["passed"] == "True" for r in rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())["per_controller"]["chained"]
+    assert summary["success_rate"] == 0.0 and summary["wilson95"][0] == 0.0
+    assert (tmp_path / "montecarlo.png").stat().st_size > 10_000
 
 
 def test_unknown_montecarlo_key_in_the_scenario_is_rejected(cli, tmp_path):

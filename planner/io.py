@@ -196,6 +196,8 @@ def output_batch(out_dir):
         _commit(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # the folder is ours: its lock file too
+            (out_dir / LOCK_NAME).unlink(missing_ok=True)
         for folder in created:  # deepest first; only if still empty
             with contextlib.suppress(OSError):
                 folder.rmdir()

@@ -47,6 +47,10 @@ MAX_OMEGA = 1.0
 MAX_NOISE_MM = 10.0
 MAX_NOISE_DEG = 30.0
 
+# Additive curvature disturbance [1/mm]: 1 /mm bends the tip on a 1 mm radius, a hundred times
+# what a STING probe can steer.
+MAX_KAPPA_DISTURBANCE = 1.0
+
 # Actuation delay [s]: a delay is a buffer of delay / period samples; seconds of delay already
 # make any feedback law useless.
 MAX_DELAY_S = 5.0

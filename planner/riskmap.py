@@ -112,7 +112,8 @@ def _read_sidecar(toml_path: Path) -> dict:
     if "mm_per_px" in meta:
         mm = finite_float(meta["mm_per_px"], f"{toml_path}: mm_per_px")
         if not MIN_MM_PER_PX <= mm <= MAX_MM_PER_PX:
-            raise InputError(f"{toml_path}: mm_per_px must be a positive pixel size in [{MIN_MM_PER_PX:g}, {MAX_MM_PER_PX:g}] mm, got {mm!r}")
+            raise InputError(f"{toml_path}: mm_per_px must be a positive pixel size in "
+                             f"[{MIN_MM_PER_PX:g}, {MAX_MM_PER_PX:g}] mm, got {mm!r}")
         out["mm_per_px"] = mm
     if "level_names" in meta:
         names = meta["level_names"]

@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from planner.errors import InputError
 from planner.io import finite_float
-from planner.limits import MAX_DELAY_S, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
+from planner.limits import MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
 from planner.scenario import Scenario
 
 SCHEMA = "sting-montecarlo/1"
@@ -61,7 +61,8 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
         if v < 0:
             raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
     for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
-                             ("noise_deg", MAX_NOISE_DEG, "deg")):
+                             ("noise_deg", MAX_NOISE_DEG, "deg"),
+                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm")):
         check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
     return Spreads(**values)
 

@@ -150,6 +150,7 @@ def test_clearance_must_be_smaller_than_the_map():
     (["--omega", "1e300"], "--omega must be a bandwidth"),
     (["--omega", "1e-300"], "--omega must be a bandwidth"),
     (["--seed", "1" + "0" * 40], "--seed must lie in"),
+    (["--kappa-disturbance", "1e300"], "|--kappa-disturbance| 1e+300 /mm is beyond the limit of 1 /mm"),
 ])
 def test_simulate_limits_one_line_and_nothing_written(small_plan, tmp_path, args, words):
     proc = run_cli("simulate", "--plan", small_plan, "--out", tmp_path / "o", *args)
@@ -162,6 +163,8 @@ def test_simulate_limits_one_line_and_nothing_written(small_plan, tmp_path, args
     (["--runs", "2", "--jobs", "100000"], "--jobs 100000 is beyond the limit of 256"),
     (["--runs", "2", "--delay-s", "1e6"], "montecarlo.delay_s 1e+06 s is beyond the limit"),
     (["--runs", "2", "--seed", "1e30"], "--seed must lie in"),
+    (["--runs", "2", "--kappa-disturbance-std", "1e300"], "montecarlo.kappa_disturbance_std 1e+300 /mm"),
+    (["--runs", "2", "--scheduler", " "], "--scheduler needs an address"),
 ])
 def test_montecarlo_limits_one_line(tmp_path, args, words):
     proc = run_cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", tmp_path / "o", *args)
@@ -345,6 +348,24 @@ def test_two_plans_into_one_folder_never_mix_their_files(tmp_path):
     run_id = json.loads((out / "plan.json").read_text())["run_id"]
     assert Image.open(out / "plan.png").text["Description"] == f"sting-sim run {run_id}"
     assert not list(out.glob(".sting-sim-batch-*"))
+
+
+def test_a_full_disk_at_write_time_is_one_line(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from planner import io
+
+    def full(src, dst):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(io.os, "replace", full)
+    with pytest.raises(InputError, match="cannot write .*No space left on device"):
+        io.atomic_write_json(tmp_path / "a.json", {})
+    with pytest.raises(InputError, match="cannot write .*No space left on device"):
+        with output_batch(tmp_path / "out") as batch:
+            (batch.dir / "b.json").write_text("{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
 # --- messages --------------------------------------------------------------------------------

@@ -35,6 +35,8 @@ def _check_args(args) -> list[str]:
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     check_at_most("--jobs", args.jobs, MAX_JOBS)
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise InputError("--scheduler needs an address, e.g. tcp://host:8786")
     controllers = args.controller or ["chained"]
     for c in controllers:
         if c not in LAWS:

@@ -15,7 +15,8 @@ from planner.cspace import build_clearance_field
 from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
-from planner.limits import MAX_DELAY_S, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA, check_at_most
+from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA,
+                            check_at_most)
 from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import load_riskmap
@@ -42,6 +43,7 @@ def disturbances_from_args(args) -> Disturbances:
     if abs(args.gain_error) >= 1:
         raise InputError(f"--gain-error must lie in (-1, 1), got {args.gain_error}")
     check_at_most("--delay", args.delay, MAX_DELAY_S, "s")
+    check_at_most("|--kappa-disturbance|", abs(args.kappa_disturbance), MAX_KAPPA_DISTURBANCE, "/mm")
     check_at_most("--noise-mm", args.noise_mm, MAX_NOISE_MM, "mm")
     check_at_most("--noise-deg", args.noise_deg, MAX_NOISE_DEG, "deg")
     check_seed(args.seed)

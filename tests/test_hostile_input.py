@@ -383,3 +383,16 @@ def test_batch_entries_with_huge_numbers_fail_alone(tmp_path):
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     recs = json.loads((tmp_path / "out.json").read_text())
     assert [r["success"] for r in recs] == [False, True] and "within" in recs[0]["message"]
+
+
+def test_ctrl_c_while_planning_is_one_line_exit_130_and_writes_nothing(tmp_path):
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", str(SCENARIO),
+                             "--theta-range=-1.85:-1.05:200", "--out", str(tmp_path / "o")], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)  # imports done, planning under way
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
+    assert not (tmp_path / "o").exists()

@@ -85,9 +85,20 @@ def _check_numbers(data, path, kind: str) -> None:
             stack.extend(v.values())
         elif isinstance(v, list):
             stack.extend(v)
-        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2**1023:
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > _MAX_EXACT and not _fits_float(v):
             raise InputError(f"{path}: malformed {kind}: an integer of {len(str(abs(v)))} digits is beyond "
                              f"the range of a float")
+
+
+_MAX_EXACT = 2**53  # ints up to this are floats without question; beyond, try the conversion
+
+
+def _fits_float(v: int) -> bool:
+    try:
+        float(v)
+    except OverflowError:
+        return False
+    return True
 
 
 def finite_float(value, where: str) -> float:

@@ -3,6 +3,7 @@ InputError naming it), nothing half-written is left, and a study keeps what it f
 
 import fcntl
 import json
+import os
 import struct
 import subprocess
 import sys
@@ -278,6 +279,14 @@ def test_output_checks(tmp_path):
     assert not (tmp_path / "new").exists() and sorted(tmp_path.iterdir()) == [tmp_path / "file"]
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_a_folder_without_write_permission_is_refused(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o555)
+    with pytest.raises(InputError, match="cannot write in"):
+        check_output_dir(locked / "out")
+
+
 def test_a_failed_batch_leaves_nothing_and_a_good_one_moves_every_file(tmp_path):
     with pytest.raises(RuntimeError):
         with output_batch(tmp_path / "a" / "b") as batch:
@@ -396,3 +405,11 @@ def test_ctrl_c_while_planning_is_one_line_exit_130_and_writes_nothing(tmp_path)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_short_run_still_gets_its_recording(small_plan, tmp_path):
+    """At 20 mm/s an 84 mm plan is 126 samples, fewer than the recording's 120 body segments
+    need for two samples each."""
+    proc = run_cli("simulate", "--plan", small_plan, "--speed", "20", "--out", tmp_path)
+    assert proc.returncode in (0, 4) and proc.stderr == "", proc.stderr
+    assert (tmp_path / "recording.html").stat().st_size > 10_000

@@ -12,7 +12,9 @@ distributed scheduler (--scheduler); no scheduling of our own.
 import contextlib
 import math
 import signal
+import sys
 import threading
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, fields, replace
 from functools import lru_cache
 
@@ -237,7 +239,8 @@ def _ignore_sigint():
 
 def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tuple[list[dict], bool]:
     """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
-    finished rows sorted by (controller, run) and whether Ctrl-C stopped it early."""
+    finished rows sorted by (controller, run) and whether Ctrl-C (or a dead worker) stopped it
+    early."""
     rows: list[dict] = []
     try:
         if scheduler:
@@ -248,6 +251,9 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tu
             _execute_processes(tasks, jobs, rows, progress)
         interrupted = False
     except KeyboardInterrupt:
+        interrupted = True
+    except BrokenProcessPool:  # a worker was killed (out of memory, kill -9): keep what finished
+        print("sting-sim: a worker process died; keeping the finished runs", file=sys.stderr)
         interrupted = True
     order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
     return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted

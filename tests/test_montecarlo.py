@@ -204,3 +204,24 @@ def test_bad_montecarlo_input_one_line_exit_2(cli, tmp_path, extra, words):
     proc = cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", out, *extra)
     assert_one_line_error(proc, words)
     assert not out.exists()
+
+
+def test_a_killed_worker_keeps_the_finished_runs(tmp_path):
+    import os
+    from pathlib import Path
+
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "montecarlo", "--scenario", str(SCENARIO),
+                             "--runs", "500", "--seed", "2", "--jobs", "2", "--out", str(tmp_path)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bar = ""
+    deadline = time.monotonic() + 120
+    while not re.search(r"\| *([2-9]|\d\d+)/500", bar) and time.monotonic() < deadline and proc.poll() is None:
+        bar += proc.stderr.read(1)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    workers = [c for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()
+               and b"resource_tracker" not in Path(f"/proc/{c}/cmdline").read_bytes()]
+    os.kill(int(workers[0]), signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "a worker process died" in stderr, stderr[-2000:]
+    assert 2 <= len(read_rows(tmp_path / "runs.csv")) < 500
+    assert json.loads((tmp_path / "summary.json").read_text())["interrupted"]

@@ -1,12 +1,14 @@
 """Figures (matplotlib, Agg): plan.png, the weights comparison, tracking.png. Saved atomically."""
 
 import io
+from functools import lru_cache
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import font_manager, ft2font  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from planner.io import atomic_write_bytes  # noqa: E402
@@ -14,6 +16,19 @@ from planner.io import atomic_write_bytes  # noqa: E402
 STATUS_COLOURS = {"feasible": "#2ca02c", "curvature": "#ff7f0e", "curvature_rate": "#e6c300",
                   "collision": "#d62728", "no_convergence": "#7f7f7f"}
 SELECTED_COLOUR = "#00e5ff"
+
+
+@lru_cache(maxsize=1)
+def _font_codepoints() -> frozenset[int]:
+    font = ft2font.FT2Font(font_manager.findfont(font_manager.FontProperties()))
+    return frozenset(font.get_charmap())
+
+
+def drawable(text: str) -> str:
+    """User text (a scenario name) as matplotlib draws it without complaint: characters the
+    font lacks become '?' (matplotlib would warn on stderr), and '$' is not taken as mathtext."""
+    codepoints = _font_codepoints()
+    return "".join(c if ord(c) in codepoints else "?" for c in text).replace("$", r"\$")
 
 
 def save_figure(fig, path, run_id: str | None = None) -> None:
@@ -91,7 +106,7 @@ def plan_figure(result, riskmap, field_, path, title="", run_id: str | None = No
     draw_map(ax_map, riskmap, field_, _window(result))
     draw_candidates(ax_map, result)
     _legend(ax_map, result)
-    ax_map.set_title(title or "candidates and selected path")
+    ax_map.set_title(drawable(title) or "candidates and selected path")
     kmax = result.query.kappa_max
     for c in result.candidates:
         if c.path is not None:

@@ -413,3 +413,14 @@ def test_a_short_run_still_gets_its_recording(small_plan, tmp_path):
     proc = run_cli("simulate", "--plan", small_plan, "--speed", "20", "--out", tmp_path)
     assert proc.returncode in (0, 4) and proc.stderr == "", proc.stderr
     assert (tmp_path / "recording.html").stat().st_size > 10_000
+
+
+def test_a_scenario_name_in_any_script_or_with_dollars_plans_silently(tmp_path):
+    """The name titles plan.png: a glyph the font lacks made matplotlib warn on stderr, and
+    '$\\frac$' was parsed as mathtext and raised."""
+    text = SCENARIO.read_text().replace('"../maps/', f'"{ROOT}/data/maps/').replace('"../../models/', f'"{ROOT}/models/')
+    text = text.replace('name = "default"', 'name = "d\\u00e9faut \\u4e2d\\u6587 $\\\\frac$ \\U0001F600"')
+    (tmp_path / "s.toml").write_text(text)
+    proc = run_cli("plan", "--scenario", tmp_path / "s.toml", "--theta-range=-1.63:-1.57:4", "--out", tmp_path / "o")
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert json.loads((tmp_path / "o" / "plan.json").read_text())["scenario"].startswith("d\u00e9faut \u4e2d")

@@ -61,6 +61,15 @@ def test_read_toml_turns_every_parse_failure_into_one_line(tmp_path, text, words
         read_toml(path, "test file")
 
 
+def test_an_input_file_beyond_the_size_limit_is_refused_before_reading(tmp_path):
+    from planner.limits import MAX_INPUT_FILE_BYTES
+
+    with open(tmp_path / "big.json", "wb") as f:
+        f.truncate(MAX_INPUT_FILE_BYTES + 1)  # sparse: nothing is written
+    with pytest.raises(InputError, match="larger than the limit"):
+        read_json(tmp_path / "big.json", "plan")
+
+
 def test_a_folder_or_device_where_a_file_is_expected(tmp_path):
     with pytest.raises(InputError, match="is a folder, not a file"):
         read_json(tmp_path, "plan")

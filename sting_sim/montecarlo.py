@@ -237,48 +237,53 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
 
 
-def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tuple[list[dict], bool]:
+def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,
+            stop: threading.Event | None = None) -> tuple[list[dict], bool]:
     """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
     finished rows sorted by (controller, run) and whether Ctrl-C (or a dead worker) stopped it
-    early."""
+    early. Ctrl-C is noticed after a run finishes, never inside one: pass the Event of an
+    enclosing sigint_deferred() as `stop`, or one is installed here."""
     rows: list[dict] = []
-    try:
-        if scheduler:
-            _execute_dask(tasks, scheduler, rows, progress)
-        elif jobs == 1:
-            _execute_serial(tasks, rows, progress)
-        else:
-            _execute_processes(tasks, jobs, rows, progress)
-        interrupted = False
-    except KeyboardInterrupt:
-        interrupted = True
-    except BrokenProcessPool:  # a worker was killed (out of memory, kill -9): keep what finished
-        print("sting-sim: a worker process died; keeping the finished runs", file=sys.stderr)
-        interrupted = True
+    with contextlib.nullcontext(stop) if stop is not None else sigint_deferred() as stop:
+        try:
+            if scheduler:
+                _execute_dask(tasks, scheduler, rows, progress, stop)
+            elif jobs == 1:
+                _collect(map(run_task, tasks), rows, progress, stop)
+            else:
+                _execute_processes(tasks, jobs, rows, progress, stop)
+            interrupted = False
+        except KeyboardInterrupt:
+            interrupted = True
+        except BrokenProcessPool:  # a worker was killed (out of memory, kill -9): keep what finished
+            print("sting-sim: a worker process died; keeping the finished runs", file=sys.stderr)
+            interrupted = True
     order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
     return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted
 
 
-def _execute_serial(tasks, rows, progress):
-    """In this process; Ctrl-C is noticed between runs (KeyboardInterrupt), never inside one."""
-    with sigint_deferred() as stop:
-        for t in tasks:
-            if stop.is_set():
-                raise KeyboardInterrupt
-            rows.append(run_task(t))
-            progress()
+def _collect(results, rows, progress, stop):
+    """Append each finished row (`results` is lazy: no run starts after the check); raise
+    KeyboardInterrupt once Ctrl-C has set `stop`."""
+    for row in results:
+        rows.append(row)
+        progress()
+        if stop.is_set():
+            raise KeyboardInterrupt
 
 
-def _execute_processes(tasks, jobs, rows, progress):
+def _execute_processes(tasks, jobs, rows, progress, stop):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
     futures = [pool.submit(run_task, t) for t in tasks]
     try:
-        for fut in as_completed(futures):
-            rows.append(fut.result())
-            progress()
+        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+    except KeyboardInterrupt:  # stop the runs under way and queued now, rather than at exit
+        for process in list(pool._processes.values()):  # (no public API before Python 3.14)
+            process.terminate()
+        raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
 
@@ -295,15 +300,13 @@ def connect(scheduler: str):
         raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {type(exc).__name__}") from None
 
 
-def _execute_dask(tasks, scheduler, rows, progress):
+def _execute_dask(tasks, scheduler, rows, progress, stop):
     from distributed import as_completed
 
     client = connect(scheduler)
     futures = client.map(run_task, tasks, pure=False)
     try:
-        for fut in as_completed(futures):
-            rows.append(fut.result())
-            progress()
+        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
     except KeyboardInterrupt:
         client.cancel(futures)
         raise

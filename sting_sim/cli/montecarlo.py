@@ -94,20 +94,20 @@ def run(args) -> int:
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
     tasks = mc.make_tasks(scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
-    with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
-        rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update)
-    if interrupted:
-        print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
-    summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
-               "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
-               "completed": len(rows), "interrupted": interrupted,
-               "per_controller": mc.summarise(rows, controllers)}
-    with mc.sigint_deferred() as late:  # a second Ctrl-C while writing must not lose the finished runs
+    with mc.sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
+        with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
+            rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update, stop)
+        if interrupted:
+            print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
+        summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
+                   "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
+                   "completed": len(rows), "interrupted": interrupted,
+                   "per_controller": mc.summarise(rows, controllers)}
         names = write_outputs(rows, summary, out)
     print_summary(summary["per_controller"])
     for name in names:
         print(f"wrote {out / name}")
-    return INTERRUPTED_EXIT if interrupted or late.is_set() else 0
+    return INTERRUPTED_EXIT if interrupted or stop.is_set() else 0
 
 
 def write_outputs(rows: list[dict], summary: dict, out: Path) -> list[str]:

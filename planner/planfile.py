@@ -15,7 +15,7 @@ from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
 from planner.fan import VIOLATIONS, PlanResult
 from planner.io import finite_float, read_json
-from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM
+from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM, MAX_PATH_SAMPLES, MAX_PLAN_CANDIDATES
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
 
@@ -121,6 +121,8 @@ def read_plan(path) -> LoadedPlan:
     cands = rec.get("candidates")
     if not isinstance(cands, list) or not cands:
         raise InputError(f"{path}: malformed plan: 'candidates' must be a non-empty list")
+    if len(cands) > MAX_PLAN_CANDIDATES:
+        raise InputError(f"{path}: {len(cands)} candidates is beyond the limit of {MAX_PLAN_CANDIDATES}")
     sel = _selected(rec.get("selected"), cands, path)
     pose = start[:3]
     paths = [_candidate_path(pose, f.candidate(cands, i), f, i) for i in range(len(cands))]
@@ -132,8 +134,9 @@ def read_plan(path) -> LoadedPlan:
     peak = f.number(chosen.get("max_abs_kappa"), f"candidates[{sel}].max_abs_kappa")
     sampled = f.table(rec, "path")
     xy = tuple(f.array(sampled.get(k), f"path.{k}") for k in ("x", "y"))
-    if len(xy[0]) != len(xy[1]) or len(xy[0]) < 2:
-        raise InputError(f"{path}: malformed plan: path.x and path.y must be lists of equal length >= 2")
+    if len(xy[0]) != len(xy[1]) or not 2 <= len(xy[0]) <= MAX_PATH_SAMPLES:
+        raise InputError(f"{path}: malformed plan: path.x and path.y must be lists of equal length, "
+                         f"2 to {MAX_PATH_SAMPLES} samples")
     map_path = None
     if map_file:
         map_path = Path(map_file)

@@ -228,6 +228,8 @@ def _colliding_index(plan):
     (["candidates", "colliding", "status"], "bogus", "status must be one of"),
     (["path"], None, "'path' must be an object"),
     (["path", "x"], [1.0], "path.x and path.y must be lists of equal length"),
+    (["path", "x"], [1.0] * 200_000, "path.x and path.y must be lists of equal length"),
+    (["candidates"], [{"status": "collision", "coeffs": None}] * 10_001, "beyond the limit of 10000"),
 ])
 def test_hand_edited_plans_are_refused_in_one_line(small_plan, tmp_path, path, value, words):
     from planner.planfile import read_plan
@@ -387,6 +389,11 @@ def test_a_full_disk_at_write_time_is_one_line(tmp_path, monkeypatch):
 
 
 # --- messages --------------------------------------------------------------------------------
+
+def test_an_empty_file_name_is_refused(tmp_path):
+    proc = run_cli("plan", "--scenario", SCENARIO, "--out", "")
+    assert_one_line_error(proc, "invalid path value: ''")
+
 
 def test_a_newline_in_a_file_name_stays_on_one_line(tmp_path):
     proc = run_cli("simulate", "--plan", tmp_path / "bad\nname.json", "--out", tmp_path / "o")

@@ -7,7 +7,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from planner.errors import InputError
-from sting_sim.cli.args import parse_floats, integer
+from sting_sim.cli.args import integer, parse_floats, path
 
 INTERRUPTED_EXIT = 130
 
@@ -97,18 +97,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", metavar="X,Y,THETA,KAPPA", help="start posture (mm, mm, rad, 1/mm)")
     p.add_argument("--goal", metavar="X,Y,THETA,KAPPA", help="goal posture (mm, mm, rad, 1/mm)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--batch", metavar="IN.json", help='JSON list of {"start": [...], "goal": [...]}')
-    p.add_argument("--out", metavar="OUT.json", help="with --batch: write results here instead of stdout")
+    p.add_argument("--batch", type=path, metavar="IN.json", help='JSON list of {"start": [...], "goal": [...]}')
+    p.add_argument("--out", type=path, metavar="OUT.json", help="with --batch: write results here instead of stdout")
     p.set_defaults(func=_cmd_spiral)
 
     p = sub.add_parser("plan", help="plan a fan of paths and select one (paper eq. 10)",
                        description="Plan curvature-polynomial paths over a fan of arrival headings, "
                                    "avoid obstacles, check the probe's bounds and select by eq. 10. "
                                    "Exit 0 with a selected path, 3 when none is feasible, 2 on bad input.")
-    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
-    p.add_argument("--map", metavar="PNG", help="risk map, overriding the scenario's")
-    p.add_argument("--probe", metavar="TOML", help="probe model, overriding the scenario's")
+    p.add_argument("--scenario", type=path, metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--map", type=path, metavar="PNG", help="risk map, overriding the scenario's")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model, overriding the scenario's")
     p.add_argument("--start", metavar="X,Y,THETA,KAPPA", help="entry posture (mm, mm, rad, 1/mm)")
     p.add_argument("--target", metavar="X,Y,KAPPA", help="target (mm, mm, 1/mm)")
     p.add_argument("--theta-range", metavar="A:B:N", help="N absolute arrival headings from A to B [rad]")
@@ -123,20 +123,20 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate the probe following plan.json's selected path; write "
                                    "sim.json, tracking.png and recording.html. Exit 0 if the run passed, "
                                    "4 if it did not, 2 on bad input.")
-    p.add_argument("--plan", required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
+    p.add_argument("--plan", type=path, required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
     p.add_argument("--controller", choices=["feedforward", "pi", "chained"], default="chained",
                    help="tracking law (default: chained)")
     p.add_argument("--omega", type=float, metavar="W", help="feedback bandwidth [rad/mm] (default 0.05)")
     p.add_argument("--speed", type=float, metavar="V", help="insertion speed [mm/s] (default: the probe's)")
-    p.add_argument("--probe", metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     _add_disturbance_options(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
                        description="Plan data/scenarios/default.toml and follow it with the chained-form "
                                    "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("montecarlo", help="robustness study: many plan-then-follow runs under uncertainty",
@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the same draws; write runs.csv, summary.json (Wilson 95 % intervals) and "
                                    "montecarlo.png. Spreads come from the scenario's [montecarlo] table; options "
                                    "override them. Exit 130 after Ctrl-C (finished runs kept), 2 on bad input.")
-    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML")
+    p.add_argument("--scenario", type=path, required=True, metavar="FILE", help="scenario TOML")
     p.add_argument("--runs", type=integer, required=True, metavar="N", help="runs per controller")
     p.add_argument("--seed", type=integer, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
     p.add_argument("--controller", action="append", metavar="NAME",
@@ -154,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--jobs", type=integer, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),
                        ("noise_deg", "deg"), ("delay_s", "s"), ("registration_mm", "mm"),
@@ -167,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Build a six-level risk map from the MNI ICBM152 2009a template "
                                    "bundled with nilearn (pip install -e '.[atlas]').")
     p.add_argument("--mni-y", type=float, required=True, metavar="Y", help="coronal slice, MNI y [mm]")
-    p.add_argument("--out", required=True, metavar="PNG", help="output PNG (a .toml sidecar is written beside it)")
+    p.add_argument("--out", type=path, required=True, metavar="PNG",
+                   help="output PNG (a .toml sidecar is written beside it)")
     p.set_defaults(func=_cmd_riskmap)
     return parser
 

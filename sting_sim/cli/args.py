@@ -42,3 +42,11 @@ def check_seed(seed: int, what: str = "--seed") -> None:
     """InputError unless 0 <= seed <= MAX_SEED."""
     if not 0 <= seed <= MAX_SEED:
         raise InputError(f"{what} must lie in 0..{MAX_SEED}, got {seed}")
+
+
+def path(text: str) -> str:
+    """An argparse type for file and folder names: refuses an empty one ('' would mean the
+    current folder); argparse reports it as 'invalid path value'."""
+    if not text.strip():
+        raise ValueError(text)
+    return text

@@ -11,15 +11,14 @@ import numpy as np
 
 from controllers.laws import DEFAULT_LAW, make_law
 from controllers.reference import PathReference
-from planner.cspace import build_clearance_field
-from planner.curvature_path import CurvaturePath
+from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA,
                             check_at_most)
 from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
-from planner.riskmap import load_riskmap
+from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_seed
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
@@ -119,8 +118,8 @@ class SimRun:
     """A finished closed-loop run of a plan, with everything its outputs are drawn from."""
 
     plan: LoadedPlan
-    riskmap: object
-    field_: object
+    riskmap: RiskMap
+    field_: ClearanceField
     reference: PathReference
     log: SimLog
     metrics: dict

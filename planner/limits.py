@@ -5,6 +5,8 @@ They are far beyond any real use, and low enough that no input can exhaust the m
 or run for hours: a bad value fails in a second with one line instead.
 """
 
+import os
+
 from planner.errors import InputError
 
 # Files read (JSON, TOML, PNG): the bundled ones are < 1 MB; a 4096 x 4096 map PNG is < 17 MB.
@@ -59,10 +61,12 @@ MAX_KAPPA_DISTURBANCE = 1.0
 # make any feedback law useless.
 MAX_DELAY_S = 5.0
 
-# Monte Carlo: runs per controller (each ~1 s; a million is 12 days on one core) and local worker
-# processes (each loads Drake, ~0.3 GB).
-MAX_RUNS = 1_000_000
-MAX_JOBS = 256
+# Monte Carlo: runs per controller. Every run is drawn and queued up front (~1 KB and 60 us each)
+# and its row kept (~1.5 KB): 100 000 runs of three controllers take ~0.8 GB and, at ~1 s a run,
+# 3.5 days on one core.
+MAX_RUNS = 100_000
+# Workers beyond the CPU count only wait for each other, each holding its ~0.3 GB.
+MAX_JOBS = max(2, os.cpu_count() or 1)
 
 # Seeds: numpy accepts any non-negative int, but a 400-digit one is a typing accident.
 MAX_SEED = 2**63 - 1

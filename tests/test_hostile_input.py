@@ -169,8 +169,8 @@ def test_simulate_limits_one_line_and_nothing_written(small_plan, tmp_path, args
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--runs", "1e8"], "--runs 100000000 is beyond the limit of 1000000"),
-    (["--runs", "2", "--jobs", "100000"], "--jobs 100000 is beyond the limit of 256"),
+    (["--runs", "1e8"], "--runs 100000000 is beyond the limit of 100000"),
+    (["--runs", "2", "--jobs", "100000"], "--jobs 100000 is beyond the limit of"),
     (["--runs", "2", "--delay-s", "1e6"], "montecarlo.delay_s 1e+06 s is beyond the limit"),
     (["--runs", "2", "--seed", "1e30"], "--seed must lie in"),
     (["--runs", "2", "--kappa-disturbance-std", "1e300"], "montecarlo.kappa_disturbance_std 1e+300 /mm"),

@@ -25,6 +25,7 @@ from planner.errors import InputError
 from planner.io import finite_float
 from planner.limits import MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
 from planner.scenario import Scenario
+from sting_sim.signals import sigint_deferred
 
 SCHEMA = "sting-montecarlo/1"
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
@@ -215,22 +216,6 @@ def summarise(rows: list[dict], controllers: list[str]) -> dict:
             "percentiles": pct,
         }
     return out
-
-
-@contextlib.contextmanager
-def sigint_deferred():
-    """While inside, Ctrl-C only sets the yielded threading.Event (to be checked between runs)
-    instead of raising KeyboardInterrupt wherever Python happens to be: raised inside a Drake
-    callback, pybind11 would turn it into another exception. Off the main thread, a no-op."""
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
-    try:
-        yield stop
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _ignore_sigint():

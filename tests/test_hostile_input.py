@@ -440,3 +440,26 @@ def test_a_scenario_name_in_any_script_or_with_dollars_plans_silently(tmp_path):
     proc = run_cli("plan", "--scenario", tmp_path / "s.toml", "--theta-range=-1.63:-1.57:4", "--out", tmp_path / "o")
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     assert json.loads((tmp_path / "o" / "plan.json").read_text())["scenario"].startswith("d\u00e9faut \u4e2d")
+
+
+def test_ctrl_c_while_simulating_is_one_line_exit_130_and_writes_nothing(small_plan, tmp_path):
+    """Ctrl-C is held back while Drake runs (raised inside a pydrake callback it would turn into
+    a TypeError traceback) and honoured when the run is over."""
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "simulate", "--plan", str(small_plan),
+                             "--speed", "0.05", "--out", str(tmp_path / "o")], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # imports done, Drake running (the run takes ~15 s)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_output_piped_into_head_is_no_traceback(tmp_path):
+    entries = [{"start": [0, 0, 0, 0], "goal": [100, 10 + i % 7, 0, 0]} for i in range(3000)]
+    (tmp_path / "in.json").write_text(json.dumps(entries))  # ~1 MB of answers, more than a pipe holds
+    proc = subprocess.run(f"{sys.executable} -m sting_sim.cli spiral --batch {tmp_path / 'in.json'} | head -c 10",
+                          shell=True, cwd=ROOT, capture_output=True, text=True)
+    assert proc.stderr == "" and len(proc.stdout) == 10, proc.stderr

@@ -1,6 +1,7 @@
 """The `sting-sim` command. Each subcommand imports only what it needs (Drake only to simulate)."""
 
 import argparse
+import os
 import re
 import sys
 from importlib.metadata import PackageNotFoundError, version
@@ -10,6 +11,7 @@ from planner.errors import InputError
 from sting_sim.cli.args import integer, parse_floats, path
 
 INTERRUPTED_EXIT = 130
+BROKEN_PIPE_EXIT = 141  # 128 + SIGPIPE, what a shell reports for a process killed by it
 
 
 class _Parser(argparse.ArgumentParser):
@@ -180,13 +182,18 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+        return code
     except InputError as exc:
         print(f"sting-sim: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # before any work was kept (montecarlo keeps its finished runs itself)
         print("sting-sim: interrupted", file=sys.stderr)
         return INTERRUPTED_EXIT
+    except BrokenPipeError:  # stdout piped into `head`: the files are written, the rest is unread
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that exit does not fail again
+        return BROKEN_PIPE_EXIT
 
 
 def one_line(message: str, limit: int = 2000) -> str:

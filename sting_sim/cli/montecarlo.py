@@ -22,6 +22,7 @@ from planner.riskmap import load_riskmap
 from planner.scenario import build_query, load_scenario, validate_query
 from sting_sim import montecarlo as mc
 from sting_sim.cli.args import check_seed
+from sting_sim.signals import sigint_deferred
 from planner.bundled import DEFAULT_PROBE
 
 from sting_sim.cli import INTERRUPTED_EXIT
@@ -94,7 +95,7 @@ def run(args) -> int:
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
     tasks = mc.make_tasks(scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
-    with mc.sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
+    with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
         with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
             rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update, stop)
         if interrupted:

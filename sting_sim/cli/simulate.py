@@ -23,6 +23,7 @@ from sting_sim.cli.args import check_seed
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
+from sting_sim.signals import sigint_deferred
 from sting_sim.scoring import score
 
 SCHEMA = "sting-sim/1"
@@ -134,7 +135,10 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     warn_if_untrackable(plan, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     reference = PathReference(plan.path)
-    log = simulate(plan.path, probe, riskmap.grid, config, dist, reference)
+    with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
+        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference)
+    if stop.is_set():
+        raise KeyboardInterrupt
     metrics = score(log, reference, field_, probe, plan.target, plan.theta_T, config.speed)
     return SimRun(plan, riskmap, field_, reference, log, metrics, probe, config, dist)
 

@@ -274,7 +274,9 @@ def _execute_processes(tasks, jobs, rows, progress, stop):
 
 
 def connect(scheduler: str):
-    """A Dask client for `scheduler`, or InputError if it cannot be reached."""
+    """A Dask client for `scheduler` (a tcp:// address), or InputError if it cannot be reached."""
+    if not scheduler.startswith("tcp://"):
+        raise InputError(f"--scheduler must be a tcp://HOST:PORT address, got {scheduler!r}")
     try:
         from distributed import Client
     except ImportError:

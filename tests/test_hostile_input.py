@@ -175,6 +175,8 @@ def test_simulate_limits_one_line_and_nothing_written(small_plan, tmp_path, args
     (["--runs", "2", "--seed", "1e30"], "--seed must lie in"),
     (["--runs", "2", "--kappa-disturbance-std", "1e300"], "montecarlo.kappa_disturbance_std 1e+300 /mm"),
     (["--runs", "2", "--scheduler", " "], "--scheduler needs an address"),
+    (["--runs", "2", "--scheduler", "ucx://x"], "--scheduler must be a tcp://HOST:PORT address"),
+    (["--runs", "2", "--scheduler", "tls://127.0.0.1:9"], "--scheduler must be a tcp://HOST:PORT address"),
 ])
 def test_montecarlo_limits_one_line(tmp_path, args, words):
     proc = run_cli("montecarlo", "--scenario", SCENARIO, "--quiet", "--out", tmp_path / "o", *args)

@@ -412,13 +412,22 @@ def test_batch_entries_with_huge_numbers_fail_alone(tmp_path):
     assert [r["success"] for r in recs] == [False, True] and "within" in recs[0]["message"]
 
 
+def _wait_until_loaded(proc, library: str, timeout_s: float = 60.0) -> None:
+    """Wait until the process has mapped a shared library whose path contains `library` (its
+    command module is being imported, inside main), however loaded the machine is."""
+    deadline = time.monotonic() + timeout_s
+    while library not in Path(f"/proc/{proc.pid}/maps").read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)
+
+
 def test_ctrl_c_while_planning_is_one_line_exit_130_and_writes_nothing(tmp_path):
     import signal
 
     proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", str(SCENARIO),
                              "--theta-range=-1.85:-1.05:200", "--out", str(tmp_path / "o")], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)  # imports done, planning under way
+    _wait_until_loaded(proc, "cv2")  # inside the command: planning is under way
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
@@ -452,7 +461,8 @@ def test_ctrl_c_while_simulating_is_one_line_exit_130_and_writes_nothing(small_p
     proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "simulate", "--plan", str(small_plan),
                              "--speed", "0.05", "--out", str(tmp_path / "o")], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # imports done, Drake running (the run takes ~15 s)
+    _wait_until_loaded(proc, "pydrake")
+    time.sleep(2.0)  # Drake running (the run takes ~15 s)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr

@@ -18,6 +18,7 @@ from scipy.ndimage import distance_transform_edt
 
 from planner.errors import InputError
 from planner.frame import Grid
+from planner.limits import MAX_CLEARANCE_PX
 from planner.riskmap import RiskMap
 
 
@@ -58,12 +59,16 @@ def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceFie
     """Distance field and configuration space of `riskmap` for required clearance D_c [mm].
 
     A map with no Avoid pixel gets a distance larger than its diagonal everywhere. InputError
-    when D_c is not smaller than the map (its dilation kernel would be larger than the map).
+    when D_c is not smaller than the map, or is more than MAX_CLEARANCE_PX pixels (the dilation
+    would take minutes).
     """
     grid = riskmap.grid
     if not clearance_mm < min(grid.width_mm, grid.height_mm):
         raise InputError(f"the required clearance {clearance_mm:g} mm is not smaller than the map "
                          f"({grid.width_mm:g} x {grid.height_mm:g} mm)")
+    if clearance_mm / grid.mm_per_px > MAX_CLEARANCE_PX:
+        raise InputError(f"the required clearance {clearance_mm:g} mm is {clearance_mm / grid.mm_per_px:.0f} px at "
+                         f"{grid.mm_per_px:g} mm/px, beyond the limit of {MAX_CLEARANCE_PX} px (use a coarser map)")
     avoid = riskmap.avoid
     if avoid.any():
         distance = distance_transform_edt(~avoid, sampling=grid.mm_per_px)

@@ -150,6 +150,8 @@ def test_clearance_must_be_smaller_than_the_map():
 
     with pytest.raises(InputError, match="not smaller than the map"):
         build_clearance_field(RiskMap(np.zeros((20, 30), np.uint8)), 25.0)
+    with pytest.raises(InputError, match="600 px at 0.05 mm/px, beyond the limit of 128 px"):
+        build_clearance_field(RiskMap(np.zeros((2000, 2000), np.uint8), mm_per_px=0.05), 30.0)
 
 
 @pytest.mark.parametrize("args, words", [

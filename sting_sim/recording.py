@@ -20,6 +20,7 @@ from pydrake.math import RigidTransform
 from planner.io import atomic_write_bytes
 
 TEXTURE_UPSCALE = 4  # nearest-neighbour, so pixel edges stay sharp when the texture is filtered
+MAX_TEXTURE_PX = 4096  # ... but no further than this a side: the texture is embedded in the HTML
 BODY_SEGMENTS = 120
 PLAYBACK_SPEEDUP = 10.0  # the animation plays ten times faster than the insertion
 FPS = 30
@@ -48,7 +49,8 @@ def _ribbon(x, y, width, depth):
 
 
 def _add_map(meshcat, riskmap, folder: Path):
-    levels = cv2.resize(riskmap.levels, None, fx=TEXTURE_UPSCALE, fy=TEXTURE_UPSCALE, interpolation=cv2.INTER_NEAREST)
+    scale = max(1, min(TEXTURE_UPSCALE, MAX_TEXTURE_PX // max(riskmap.levels.shape)))
+    levels = cv2.resize(riskmap.levels, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     cv2.imwrite(str(folder / "map.png"), levels)
     (folder / "map.mtl").write_text("newmtl map\nKa 0 0 0\nKd 0 0 0\nKs 0 0 0\nKe 1 1 1\nillum 0\nmap_Ke map.png\n")
     w, h = riskmap.grid.width_mm, riskmap.grid.height_mm

@@ -14,7 +14,6 @@ from scipy import ndimage as ndi
 from planner import RiskMap, Workspace
 from planner.bundled import DEFAULT_PROBE
 from planner.probe import load_probe
-from planner.riskmap import AVOID
 
 SLICES_MNI_Y = (-20.0, -8.0, 0.0, 8.0)
 KAPPA_MAX = 0.0065  # the tracking-margin bound the bundled scenarios plan at

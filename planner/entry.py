@@ -31,7 +31,8 @@ from scipy import ndimage
 
 from planner.cspace import disk_kernel
 from planner.errors import InputError
-from planner.fan import FEASIBLE, PlanQuery, PlanResult, select
+from planner.fan import PlanQuery, PlanResult, select
+from planner.names import FEASIBLE
 from planner.workspace import Workspace, plan_many
 
 # Gaussian sigma along the contour: on a digitised disk of radius 60 px the pixel staircase leaves

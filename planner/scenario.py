@@ -15,13 +15,12 @@ by planner.workspace. Paths inside a scenario are relative to the scenario file.
     [montecarlo] spreads for `sting-sim montecarlo`, passed through unread (sting_sim checks them)
 """
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import InputError
 from planner.fan import PlanQuery
-from planner.io import read_toml
+from planner.io import finite_float, read_toml
 from planner.probe import ProbeModel
 
 _TOP = {"schema": str, "name": str, "description": str, "map": str, "probe": str,
@@ -62,11 +61,7 @@ class Scenario:
 
 def _typed(value, kind, where):
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise InputError(f"{where} must be finite, got {value!r}")
-        return float(value)
+        return finite_float(value, where)
     if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
         raise InputError(f"{where} must be an integer, got {value!r}")
     if not isinstance(value, kind):
@@ -103,7 +98,7 @@ def linspace_thetas(theta_min: float, theta_max: float, count: int) -> tuple[flo
 
 
 def load_scenario(path) -> Scenario:
-    """Read and type-check a scenario TOML file (semantic checks happen in validate_query)."""
+    """Read and type-check a scenario TOML file (the query's semantic checks happen in planner.workspace)."""
     path = Path(path)
     data = read_toml(path, "scenario")
     unknown = set(data) - set(_TOP)

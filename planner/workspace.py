@@ -15,7 +15,8 @@ from pathlib import Path
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
-from planner.fan import METHODS, OPTIMIZERS, PlanQuery, PlanResult, plan_fan, plan_fans
+from planner.fan import PlanQuery, PlanResult, plan_fan, plan_fans
+from planner.names import METHODS, OPTIMIZERS
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
 from planner.scenario import Scenario, build_query, linspace_thetas, load_scenario

@@ -3,8 +3,10 @@ tracking.png, montecarlo.png. Saved atomically, each drawn once (a fixed layout,
 bounding box, which draws the figure twice)."""
 
 import io
+from functools import lru_cache
 
 import numpy as np
+from matplotlib import font_manager, ft2font
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -26,9 +28,26 @@ def new_figure(rows: int, cols: int, figsize, margins: dict | None = None, **sub
     return fig, fig.subplots(rows, cols, **subplot_kw)
 
 
-def save_figure(fig, path) -> None:
+@lru_cache(maxsize=1)
+def _font_codepoints() -> frozenset[int]:
+    font = ft2font.FT2Font(font_manager.findfont(font_manager.FontProperties()))
+    return frozenset(font.get_charmap())
+
+
+def drawable(text: str) -> str:
+    """User text (a scenario name) as matplotlib draws it without complaint: characters the
+    font lacks become '?' (matplotlib would warn on stderr), and '$' is not taken as mathtext."""
+    codepoints = _font_codepoints()
+    return "".join(c if ord(c) in codepoints else "?" for c in text).replace("$", r"\$")
+
+
+def save_figure(fig, path, run_id: str | None = None) -> None:
+    """Save as PNG atomically; `run_id` goes into the PNG's Description text (to tell which
+    command drew it)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": 1})  # level 6 triples the save time
+    metadata = {"Description": f"sting-sim run {run_id}"} if run_id else None
+    fig.savefig(buf, format="png", dpi=110, metadata=metadata,
+                pil_kwargs={"compress_level": 1})  # level 6 triples the save time
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -112,7 +131,7 @@ def draw_entries(ax, entries) -> list:
     return handles
 
 
-def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
+def plan_figure(result, riskmap, field_, path, title="", entries=None, run_id: str | None = None) -> None:
     """plan.png: the map with all candidates (paper Fig. 3 and 5) and kappa(s) against +-kappa_max.
     With `entries` (planner.entry.Entry items of an entry search; `result` is the selected
     entry's) the entry points are drawn too, coloured by their best cost."""
@@ -121,7 +140,7 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
     draw_map(ax_map, riskmap, field_, _window(result, entries=entries or ()))
     draw_candidates(ax_map, result)
     _legend(ax_map, result, draw_entries(ax_map, entries) if entries else ())
-    ax_map.set_title(title or "candidates and selected path")
+    ax_map.set_title(drawable(title) or "candidates and selected path")
     kmax = result.query.kappa_max
     for c in result.candidates:
         if c.path is not None:
@@ -139,7 +158,7 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None) -> None:
     ax_k.set_title("curvature along each candidate")
     ax_k.legend(loc="lower left", fontsize=8)
     ax_k.grid(alpha=0.3)
-    save_figure(fig, path)
+    save_figure(fig, path, run_id)
 
 
 def weights_figure(results, riskmap, field_, path) -> None:
@@ -187,6 +206,12 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     save_figure(fig, path)
 
 
+def _finite(values) -> np.ndarray:
+    """The finite values (a run that left the map early may score inf or NaN)."""
+    v = np.array(values, float)
+    return v[np.isfinite(v)]
+
+
 def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
     """montecarlo.png: histograms of final error (against the control-error budget [mm]),
     tracking error and clearance per controller, and success rates with their Wilson 95 %
@@ -198,8 +223,8 @@ def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
               ("max_tracking_error_mm", "max tracking error [mm]", None),
               ("min_clearance_mm", "minimum clearance [mm]", None)]
     for ax, (key, label, budget) in zip(axes.ravel(), panels):
-        values = [np.array([r[key] for r in rows if r["controller"] == n and key in r], float) for n in names]
-        finite = np.concatenate([v for v in values if len(v)]) if any(len(v) for v in values) else np.zeros(1)
+        values = [_finite([r[key] for r in rows if r["controller"] == n and key in r]) for n in names]
+        finite = np.concatenate(values) if any(len(v) for v in values) else np.zeros(1)
         bins = np.linspace(finite.min(), finite.max() + 1e-9, 30)
         for n, v in zip(names, values):
             ax.hist(v, bins=bins, alpha=0.55, color=colours[n], label=n)
@@ -211,8 +236,8 @@ def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
         ax.grid(alpha=0.3)
     ax = axes[1, 1]
     rates = [per_controller[n]["success_rate"] or 0.0 for n in names]
-    lo = [r - per_controller[n]["wilson95"][0] for n, r in zip(names, rates)]
-    hi = [per_controller[n]["wilson95"][1] - r for n, r in zip(names, rates)]
+    lo = [max(0.0, r - per_controller[n]["wilson95"][0]) for n, r in zip(names, rates)]  # error bars >= 0
+    hi = [max(0.0, per_controller[n]["wilson95"][1] - r) for n, r in zip(names, rates)]
     ax.bar(names, rates, color=[colours[n] for n in names], yerr=[lo, hi], capsize=8)
     for i, n in enumerate(names):
         ax.text(i, 0.03, f"{per_controller[n]['passed']}/{per_controller[n]['runs']}", ha="center", fontsize=9)

@@ -9,8 +9,12 @@ depends on the thread count, which differs between a shell, a process pool and a
 distributed scheduler (--scheduler); no scheduling of our own.
 """
 
+import contextlib
 import math
 import signal
+import sys
+import threading
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, fields, replace
 from functools import lru_cache
 
@@ -18,7 +22,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from planner.errors import InputError
+from planner.io import finite_float
+from planner.limits import MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
 from planner.scenario import Scenario
+from sting_sim.signals import sigint_deferred
 
 SCHEMA = "sting-montecarlo/1"
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
@@ -52,12 +59,15 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
     if unknown:
         raise InputError(f"{where}: unknown key(s) {sorted(unknown)} in [montecarlo]; allowed: {list(SPREAD_NAMES)}")
     values = {**table, **{k: v for k, v in overrides.items() if v is not None}}
+    values = {key: finite_float(v, f"montecarlo.{key}") for key, v in values.items()}
     for key, v in values.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"montecarlo.{key} must be a finite number, got {v!r}")
         if v < 0:
             raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
-    return Spreads(**{k: float(v) for k, v in values.items()})
+    for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
+                             ("noise_deg", MAX_NOISE_DEG, "deg"),
+                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm")):
+        check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
+    return Spreads(**values)
 
 
 @dataclass(frozen=True)
@@ -114,9 +124,26 @@ def _workspace(scenario_path: str):
 
 
 def run_task(task: Task) -> dict:
-    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric."""
+    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric. A run
+    that raises (say, a registration error that starts the tip off the map) becomes a failed row
+    whose `error` names the exception, so one bad draw never aborts a study."""
     with threadpool_limits(limits=1):
-        return _run_task(task)
+        try:
+            return _run_task(task)
+        except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
+            error = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+            return {**_draw_row(task), "planned": not task.replan, "passed": False, "reached_target": False,
+                    "end_reason": f"error: {error}", "error": error}
+
+
+def _draw_row(task: Task) -> dict:
+    """The CSV columns that describe the run's draws."""
+    d = task.draw
+    return {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
+            "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
+            "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
+            "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
+            "noise_seed": d.noise_seed, **_per_run_settings(task), "planned": True}
 
 
 def _run_task(task: Task) -> dict:
@@ -131,12 +158,7 @@ def _run_task(task: Task) -> dict:
     d, sp = task.draw, task.spreads
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
     path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
-    row = {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
-           "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
-           "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
-           "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
-           "noise_seed": d.noise_seed, **_per_run_settings(task),
-           "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe), "planned": True}
+    row = {**_draw_row(task), "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe)}
     if task.replan:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
         chosen = _plan_or_none(shifted, ws)
@@ -180,14 +202,16 @@ def _per_run_settings(task: Task) -> dict:
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (default 95 %); (0, 1) when n = 0."""
+    """Wilson score interval for a binomial proportion (default 95 %); (0, 1) when n = 0. The
+    bounds are held to [0, p] and [p, 1] exactly: at p = 0 or 1 float rounding would otherwise put
+    one a few 1e-17 on the wrong side."""
     if n == 0:
         return 0.0, 1.0
     p = successes / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 PERCENTILE_METRICS = ("max_tracking_error_mm", "rms_tracking_error_mm", "final_position_error_mm",
@@ -229,42 +253,61 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
 
 
-def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress) -> tuple[list[dict], bool]:
+def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,
+            stop: threading.Event | None = None) -> tuple[list[dict], bool]:
     """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
-    finished rows sorted by (controller, run) and whether Ctrl-C stopped it early."""
+    finished rows sorted by (controller, run) and whether Ctrl-C (or a dead worker) stopped it
+    early. Ctrl-C is noticed after a run finishes, never inside one: pass the Event of an
+    enclosing sigint_deferred() as `stop`, or one is installed here."""
     rows: list[dict] = []
-    try:
-        if scheduler:
-            _execute_dask(tasks, scheduler, rows, progress)
-        elif jobs == 1:
-            for t in tasks:
-                rows.append(run_task(t))
-                progress()
-        else:
-            _execute_processes(tasks, jobs, rows, progress)
-        interrupted = False
-    except KeyboardInterrupt:
-        interrupted = True
+    with contextlib.nullcontext(stop) if stop is not None else sigint_deferred() as stop:
+        try:
+            if scheduler:
+                _execute_dask(tasks, scheduler, rows, progress, stop)
+            elif jobs == 1:
+                _collect(map(run_task, tasks), rows, progress, stop)
+            else:
+                _execute_processes(tasks, jobs, rows, progress, stop)
+            interrupted = False
+        except KeyboardInterrupt:
+            interrupted = True
+        except BrokenProcessPool:  # a worker was killed (out of memory, kill -9): keep what finished
+            print("sting-sim: a worker process died; keeping the finished runs", file=sys.stderr)
+            interrupted = True
     order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
     return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted
 
 
-def _execute_processes(tasks, jobs, rows, progress):
+def _collect(results, rows, progress, stop):
+    """Append each finished row (`results` is lazy: no run starts after the check); raise
+    KeyboardInterrupt once Ctrl-C has set `stop`."""
+    for row in results:
+        rows.append(row)
+        progress()
+        if stop.is_set():
+            raise KeyboardInterrupt
+
+
+def _execute_processes(tasks, jobs, rows, progress, stop):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
     futures = [pool.submit(run_task, t) for t in tasks]
     try:
-        for fut in as_completed(futures):
-            rows.append(fut.result())
-            progress()
+        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+    except KeyboardInterrupt:  # stop the runs under way and queued now, rather than at exit
+        for process in list(pool._processes.values()):  # (no public API before Python 3.14)
+            process.terminate()
+        raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
 
 
 def connect(scheduler: str):
-    """A Dask client for `scheduler`, or InputError if it cannot be reached."""
+    """A Dask client for `scheduler` (a tcp:// address), or InputError if it cannot be reached."""
+    if not scheduler.startswith("tcp://"):
+        raise InputError(f"--scheduler must be a tcp://HOST:PORT address, got {scheduler!r}")
     try:
         from distributed import Client
     except ImportError:
@@ -275,15 +318,13 @@ def connect(scheduler: str):
         raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {type(exc).__name__}") from None
 
 
-def _execute_dask(tasks, scheduler, rows, progress):
+def _execute_dask(tasks, scheduler, rows, progress, stop):
     from distributed import as_completed
 
     client = connect(scheduler)
     futures = client.map(run_task, tasks, pure=False)
     try:
-        for fut in as_completed(futures):
-            rows.append(fut.result())
-            progress()
+        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
     except KeyboardInterrupt:
         client.cancel(futures)
         raise

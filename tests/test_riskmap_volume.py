@@ -130,7 +130,7 @@ def bad_inputs(tmp_path):
         "malformed toml": (run(good, tmp_path / "malformed.toml"), "malformed TOML"),
         "wrong schema": (run(good, tmp_path / "schema.toml"), "schema must be 'sting-labels/1'"),
         "non-integer key": (run(good, tmp_path / "key.toml"), "label 'ventricle' in [labels] is not an integer"),
-        "unwritable out": (run(good, out=blocker / "out.nii.gz"), "cannot write --out"),
+        "unwritable out": (run(good, out=blocker / "out.nii.gz"), "is a file, not a folder"),
         "out suffix": (run(good, out=tmp_path / "out.png"), "--out must name a .nii or .nii.gz file"),
         "no labels": (["riskmap", "--nifti", good, "--out", tmp_path / "out.nii.gz"], "--nifti needs --labels"),
         "volume and nifti": (["riskmap", "--volume", "--nifti", good, "--out", tmp_path / "o.nii"], "not allowed with"),

@@ -88,7 +88,8 @@ def test_recording_html_draws_the_scene_offline(demo, tmp_path, width, height):
     # selected path instead: with the map window fitted whole and centred in the pane, the path's
     # bounding box lands where that fit puts it (give or take the tip sphere and the ribbon width).
     plan, log = json.loads((out / "plan.json").read_text()), json.loads((out / "sim.json").read_text())["log"]
-    x0, x1, y0, y1 = _window(SimpleNamespace(record=plan), SimpleNamespace(x=np.array(log["x"]), y=np.array(log["y"])))
+    path_xy = (np.array(plan["path"]["x"]), np.array(plan["path"]["y"]))
+    x0, x1, y0, y1 = _window(SimpleNamespace(sampled_xy=path_xy), SimpleNamespace(x=np.array(log["x"]), y=np.array(log["y"])))
     px_per_mm = min(width / (x1 - x0), height / (y1 - y0))  # the window just fits
     px, py = np.array(plan["path"]["x"]), np.array(plan["path"]["y"])
     expected = np.array([width / 2 + (px.min() - (x0 + x1) / 2) * px_per_mm,  # left, right, top, bottom [px]

@@ -1,6 +1,7 @@
 """The `sting-sim` command. Each subcommand imports only what it needs (Drake only to simulate)."""
 
 import argparse
+import os
 import re
 import sys
 from importlib.metadata import PackageNotFoundError, version
@@ -9,7 +10,10 @@ from pathlib import Path
 from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
 from planner.names import METHODS, OPTIMIZERS
-from sting_sim.cli.args import parse_floats
+from sting_sim.cli.args import integer, parse_floats, path
+
+INTERRUPTED_EXIT = 130
+BROKEN_PIPE_EXIT = 141  # 128 + SIGPIPE, what a shell reports for a process killed by it
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,7 +86,7 @@ def _add_disturbance_options(p) -> None:
     p.add_argument("--noise-mm", type=float, default=0.0, metavar="S", help="tip position noise std [mm]")
     p.add_argument("--noise-deg", type=float, default=0.0, metavar="S", help="tip heading noise std [deg]")
     p.add_argument("--delay", type=float, default=0.0, metavar="S", help="actuation delay [s]")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed")
+    p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,8 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", metavar="X,Y,THETA,KAPPA", help="start posture (mm, mm, rad, 1/mm)")
     p.add_argument("--goal", metavar="X,Y,THETA,KAPPA", help="goal posture (mm, mm, rad, 1/mm)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--batch", metavar="IN.json", help='JSON list of {"start": [...], "goal": [...]}')
-    p.add_argument("--out", metavar="OUT.json", help="with --batch: write results here instead of stdout")
+    p.add_argument("--batch", type=path, metavar="IN.json", help='JSON list of {"start": [...], "goal": [...]}')
+    p.add_argument("--out", type=path, metavar="OUT.json", help="with --batch: write results here instead of stdout")
     p.set_defaults(func=_cmd_spiral)
 
     p = sub.add_parser("plan", help="plan a fan of paths and select one (paper eq. 10)",
@@ -106,10 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "avoid obstacles, check the probe's bounds and select by eq. 10; with "
                                    "--entry-span and --entry-step, over entry points along the brain outline too. "
                                    "Exit 0 with a selected path, 3 when none is feasible, 2 on bad input.")
-    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
-    p.add_argument("--map", metavar="PNG", help="risk map, overriding the scenario's")
-    p.add_argument("--probe", metavar="TOML", help="probe model, overriding the scenario's")
+    p.add_argument("--scenario", type=path, metavar="FILE", help="scenario TOML (data/scenarios/*.toml)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--map", type=path, metavar="PNG", help="risk map, overriding the scenario's")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model, overriding the scenario's")
     p.add_argument("--start", metavar="X,Y,THETA,KAPPA", help="entry posture (mm, mm, rad, 1/mm)")
     p.add_argument("--target", metavar="X,Y,KAPPA", help="target (mm, mm, 1/mm)")
     p.add_argument("--theta-range", metavar="A:B:N", help="N absolute arrival headings from A to B [rad]")
@@ -135,20 +139,20 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate the probe following plan.json's selected path; write "
                                    "sim.json, tracking.png and recording.html. Exit 0 if the run passed, "
                                    "4 if it did not, 2 on bad input.")
-    p.add_argument("--plan", required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
+    p.add_argument("--plan", type=path, required=True, metavar="PLAN.json", help="a plan written by sting-sim plan")
     p.add_argument("--controller", choices=list(LAWS), default=DEFAULT_LAW,
                    help=f"tracking law (default: {DEFAULT_LAW})")
     p.add_argument("--omega", type=float, metavar="W", help="feedback bandwidth [rad/mm] (default 0.05)")
     p.add_argument("--speed", type=float, metavar="V", help="insertion speed [mm/s] (default: the probe's)")
-    p.add_argument("--probe", metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     _add_disturbance_options(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
                        description="Plan data/scenarios/default.toml and follow it with the chained-form "
                                    "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("montecarlo", help="robustness study: many plan-then-follow runs under uncertainty",
@@ -157,16 +161,16 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the same draws; write runs.csv, summary.json (Wilson 95 % intervals) and "
                                    "montecarlo.png. Spreads come from the scenario's [montecarlo] table; options "
                                    "override them. Exit 130 after Ctrl-C (finished runs kept), 2 on bad input.")
-    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML")
-    p.add_argument("--runs", type=int, required=True, metavar="N", help="runs per controller")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
+    p.add_argument("--scenario", type=path, required=True, metavar="FILE", help="scenario TOML")
+    p.add_argument("--runs", type=integer, required=True, metavar="N", help="runs per controller")
+    p.add_argument("--seed", type=integer, default=0, metavar="S", help="master seed (results do not depend on --jobs)")
     p.add_argument("--controller", action="append", metavar="NAME",
                    help=f"{', '.join(LAWS)}; repeat to compare (default: {DEFAULT_LAW})")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=1, metavar="J", help="local worker processes (default 1)")
+    where.add_argument("--jobs", type=integer, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
-    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out/)")
+    p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),
                        ("noise_deg", "deg"), ("delay_s", "s"), ("registration_mm", "mm"),
@@ -184,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--volume", action="store_true", help="the whole template in 3-D at 1 mm (--out NIfTI)")
     mode.add_argument("--nifti", metavar="LABELS", help="integer label volume (.nii/.nii.gz), with --labels")
     p.add_argument("--labels", metavar="MAP", help="TOML mapping labels to level names (schema sting-labels/1)")
-    p.add_argument("--out", required=True, metavar="FILE",
+    p.add_argument("--out", type=path, required=True, metavar="FILE",
                    help="output: a PNG (a .toml sidecar is written beside it) or a .nii/.nii.gz volume")
     p.set_defaults(func=_cmd_riskmap)
     return parser
@@ -197,10 +201,24 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+        return code
     except InputError as exc:
-        print(f"sting-sim: error: {exc}", file=sys.stderr)
+        print(f"sting-sim: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before any work was kept (montecarlo keeps its finished runs itself)
+        print("sting-sim: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
+    except BrokenPipeError:  # stdout piped into `head`: the files are written, the rest is unread
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that exit does not fail again
+        return BROKEN_PIPE_EXIT
+
+
+def one_line(message: str, limit: int = 2000) -> str:
+    """The message on one line (newlines in a file name or value shown as \\n), at most `limit` characters."""
+    text = message.replace("\r", "\\r").replace("\n", "\\n")
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
 
 
 if __name__ == "__main__":

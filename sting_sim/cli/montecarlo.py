@@ -13,20 +13,26 @@ from tqdm import tqdm
 
 from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
-from planner.io import atomic_write_bytes, atomic_write_json
+from planner.io import atomic_write_bytes, atomic_write_json, check_output_dir, output_batch
+from planner.limits import MAX_JOBS, MAX_RUNS, check_at_most
 from planner.workspace import Workspace, plan
 from sting_sim import montecarlo as mc
+from sting_sim.cli.args import check_seed
+from sting_sim.signals import sigint_deferred
 
-INTERRUPTED_EXIT = 130
+from sting_sim.cli import INTERRUPTED_EXIT
 
 
 def _check_args(args) -> list[str]:
     if args.runs < 1:
         raise InputError(f"--runs must be at least 1, got {args.runs}")
-    if args.seed < 0:
-        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    check_at_most("--runs", args.runs, MAX_RUNS)
+    check_seed(args.seed)
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+    check_at_most("--jobs", args.jobs, MAX_JOBS)
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise InputError("--scheduler needs an address, e.g. tcp://host:8786")
     controllers = args.controller or [DEFAULT_LAW]
     for c in controllers:
         if c not in LAWS:
@@ -75,27 +81,38 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args) -> int:
+    out = Path(args.out)
+    check_output_dir(out)
     ws, spreads, chosen, controllers = prepare(args)
-    budget_mm = ws.probe.control_error_mm
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
     tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
-    with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
-        rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update)
-    if interrupted:
-        print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
-    summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
-               "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
-               "completed": len(rows), "interrupted": interrupted,
-               "per_controller": mc.summarise(rows, controllers)}
-    out = Path(args.out)
-    if rows:
-        write_csv(out / "runs.csv", rows)
-        from sting_sim import figures
-
-        figures.montecarlo_figure(rows, summary["per_controller"], out / "montecarlo.png", budget_mm)
-    atomic_write_json(out / "summary.json", summary)
+    with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
+        with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
+            rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update, stop)
+        if interrupted:
+            print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
+        summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
+                   "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
+                   "completed": len(rows), "interrupted": interrupted,
+                   "per_controller": mc.summarise(rows, controllers)}
+        names = write_outputs(rows, summary, out, ws.probe.control_error_mm)
     print_summary(summary["per_controller"])
-    for name in (("runs.csv", "montecarlo.png") if rows else ()) + ("summary.json",):
+    for name in names:
         print(f"wrote {out / name}")
-    return INTERRUPTED_EXIT if interrupted else 0
+    return INTERRUPTED_EXIT if interrupted or stop.is_set() else 0
+
+
+def write_outputs(rows: list[dict], summary: dict, out: Path, budget_mm: float) -> list[str]:
+    """runs.csv and montecarlo.png (when a run finished; final errors against the control-error
+    budget [mm]) and summary.json, moved into `out` together; returns their names."""
+    from sting_sim import figures
+
+    with output_batch(out) as batch:
+        names = []
+        if rows:
+            write_csv(batch.dir / "runs.csv", rows)
+            figures.montecarlo_figure(rows, summary["per_controller"], batch.dir / "montecarlo.png", budget_mm)
+            names += ["runs.csv", "montecarlo.png"]
+        atomic_write_json(batch.dir / "summary.json", summary)
+    return names + ["summary.json"]

@@ -5,14 +5,15 @@ plan.json and plan.png. Exit 0 with a selected path, 3 when no candidate is feas
 
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from planner.entry import EntryResult, entry_poses, plan_entries
 from planner.errors import InputError
-from planner.fan import FEASIBLE, PlanQuery, PlanResult
-from planner.io import atomic_write_json
+from planner.io import Batch, atomic_write_json, check_output_dir, output_batch
+from planner.names import FEASIBLE
 from planner.planfile import plan_record
+from planner.fan import PlanQuery, PlanResult
 from planner.scenario import linspace_thetas
 from planner.workspace import Workspace, plan
 from sting_sim.cli.args import parse_floats
@@ -123,25 +124,38 @@ def format_entry_table(found: EntryResult) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(result, riskmap, field_, probe, scenario, out: Path, weights_figure: bool,
-                  entry_search: EntryResult | None = None) -> list[Path]:
-    """plan.json, plan.png (and plan_weights.png); `scenario` is anything with a .name (a Workspace).
-    With `entry_search`, `result` is its selected entry's and both files show every entry."""
+@dataclass(frozen=True)
+class Planned:
+    """A finished plan, the workspace it was planned in, and the entry search if one was made
+    (then `result` is its selected entry's fan)."""
+
+    workspace: Workspace
+    result: PlanResult
+    entries: EntryResult | None = None
+
+    def failure_summary(self) -> str:
+        return (self.result if self.entries is None else self.entries).failure_summary()
+
+
+def write_outputs(planned: Planned, batch: Batch, weights_figure: bool) -> list[str]:
+    """Write plan.json (recording the batch's run id), plan.png (the same id in its PNG metadata;
+    every entry drawn after an entry search) and, if asked, plan_weights.png into the batch
+    folder; return the file names."""
     from sting_sim import figures
 
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    record = plan_record(result, riskmap, probe, scenario.name, entry_search)
-    entries = None if entry_search is None else entry_search.entries
-    figures.plan_figure(result, riskmap, field_, out / "plan.png",
-                        title=f"{scenario.name}: {result.query.method} method", entries=entries)
-    written.append(out / "plan.png")
+    ws, result = planned.workspace, planned.result
+    riskmap, field_ = ws.riskmap, ws.field
+    record = {**plan_record(result, riskmap, ws.probe, ws.name, planned.entries), "run_id": batch.run_id}
+    entries = None if planned.entries is None else planned.entries.entries
+    figures.plan_figure(result, riskmap, field_, batch.dir / "plan.png",
+                        title=f"{ws.name}: {result.query.method} method", entries=entries, run_id=batch.run_id)
+    names = ["plan.json", "plan.png"]
     if weights_figure:
-        figures.weights_figure(_weight_variants(result, riskmap, field_), riskmap, field_, out / "plan_weights.png")
-        written.append(out / "plan_weights.png")
-    atomic_write_json(out / "plan.json", record)
-    written.insert(0, out / "plan.json")
-    return written
+        figures.weights_figure(_weight_variants(result, riskmap, field_), riskmap, field_,
+                               batch.dir / "plan_weights.png")
+        names.append("plan_weights.png")
+    atomic_write_json(batch.dir / "plan.json", record)
+    return names
 
 
 def _weight_variants(result, riskmap, field_):
@@ -156,13 +170,9 @@ def _weight_variants(result, riskmap, field_):
     return variants
 
 
-def plan_and_write(args, table: bool = True) -> PlanResult:
-    """Plan from the command line, print the table (or just the summary) and write the outputs."""
-    return _plan_and_write(args, table)[0]
-
-
-def _plan_and_write(args, table: bool) -> tuple[PlanResult, str]:
-    """(the selected fan's result, why nothing is feasible) after printing and writing."""
+def plan_and_report(args, table: bool = True) -> Planned:
+    """Plan from the command line (with the entry search if asked) and print the table (or just
+    the summary)."""
     ws, query = prepare(args)
     found = search_entries(args, ws, query) if entry_search_requested(args) else None
     result = plan(query, ws) if found is None else found.result
@@ -174,19 +184,28 @@ def _plan_and_write(args, table: bool) -> tuple[PlanResult, str]:
         print(f"{len(found.entries)} entries: {n_ok} with a feasible candidate; {where}")
     if found is None or found.selected is not None:
         print(summary(result))
+    return Planned(ws, result, found)
+
+
+def plan_and_write(args, table: bool = True) -> Planned:
+    """Check --out, plan, print, and move the outputs into --out together."""
+    out = Path(args.out)
+    check_output_dir(out)
+    planned = plan_and_report(args, table)
     t0 = time.perf_counter()
-    for path in write_outputs(result, ws.riskmap, ws.field, ws.probe, ws, Path(args.out), args.weights_figure,
-                              found):
-        print(f"wrote {path}")
-    if found is not None:
-        t = {**found.timings_s, "outputs": time.perf_counter() - t0}
+    with output_batch(out) as batch:
+        names = write_outputs(planned, batch, args.weights_figure)
+    for name in names:
+        print(f"wrote {out / name}")
+    if planned.entries is not None:
+        t = {**planned.entries.timings_s, "outputs": time.perf_counter() - t0}
         print("entry search times [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))
-    return result, (result.failure_summary() if found is None else found.failure_summary())
+    return planned
 
 
 def run(args) -> int:
-    result, failure = _plan_and_write(args, table=True)
-    if result.selected is None:
-        print(f"sting-sim: {failure}", file=sys.stderr)
+    planned = plan_and_write(args, table=True)
+    if planned.result.selected is None:
+        print(f"sting-sim: {planned.failure_summary()}", file=sys.stderr)
         return NO_FEASIBLE_EXIT
     return 0

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import InputError
+from planner.io import atomic_write_bytes, check_output_file
 from planner.riskmap import LEVELS, save_riskmap
 
 
@@ -23,6 +24,8 @@ def _run_slice(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise InputError(f"--out must name a .png file, got {out}")
+    check_output_file(out)
+    check_output_file(out.with_suffix(".toml"), "--out's sidecar")
     riskmap = atlas.build_riskmap(args.mni_y)
     save_riskmap(riskmap, out)
     counts = np.bincount(riskmap.levels.ravel(), minlength=256)[list(LEVELS)]
@@ -36,14 +39,14 @@ def _run_volume(args) -> int:
     from planner.volume import check_nifti_path, risk_volume_bytes
 
     out = check_nifti_path(args.out)
+    check_output_file(out)
     if args.volume:
         from sting_sim import atlas
 
         volume = atlas.build_risk_volume()
     else:
         volume = _labels_to_risk(args.nifti, args.labels)
-    data = risk_volume_bytes(volume, gzipped=out.name.lower().endswith(".gz"))
-    _write(out, data)
+    atomic_write_bytes(out, risk_volume_bytes(volume, gzipped=out.name.lower().endswith(".gz")))
     counts = np.bincount(volume.levels.ravel(), minlength=256)[list(LEVELS)]
     shape = " x ".join(map(str, volume.grid.shape))
     print(f"wrote {out} ({shape} voxels of {' x '.join(f'{s:g}' for s in volume.grid.voxel_sizes_mm)} mm); "
@@ -61,11 +64,3 @@ def _labels_to_risk(nifti, labels_toml):
     labels, grid, header = read_nifti_integers(nifti, "label volume")
     return RiskVolume(levels=apply_label_map(labels, label_map, str(nifti)), grid=grid, frame_header=header)
 
-
-def _write(out: Path, data: bytes) -> None:
-    from planner.io import atomic_write_bytes
-
-    try:
-        atomic_write_bytes(out, data)
-    except OSError as exc:
-        raise InputError(f"cannot write --out {out}: {exc.strerror or exc}") from None

@@ -34,7 +34,7 @@ NODES = 2  # Gauss-Legendre nodes per interval for the positions: ~1e-12 mm at 1
 _GL_T, _GL_W = np.polynomial.legendre.leggauss(NODES)
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
-MAX_ITER = 30
+MAX_ITER = 24
 ORDER4_MAX_ITER = 8  # order 4 has one degree of freedom beyond the end point: a short warm-up for max_order
 # Done: no penetration of D_c + margin / 2 at the trapezoid points (at most ~1 mm apart, so the
 # 0.25 mm re-check of D_c holds between them), no bound exceeded beyond 0.4 % of its 99.5 %
@@ -178,7 +178,8 @@ class _Residuals:
         self.node_u = (self.u[:-1, None] + self.h_u * (_GL_T + 1) / 2).ravel()  # NODES per interval
         self.node_w = np.tile(self.h_u / 2 * _GL_W, n_intervals)
         n = scale.to_p.shape[1] - 1
-        self.inv_k1 = 1.0 / np.arange(2, n + 2)  # 1 / (k + 1) for k = 1 .. n
+        k1 = np.arange(2, n + 2)  # k + 1 for k = 1 .. n
+        self.node_pow = (self.node_u[:, None] ** k1 / k1).reshape(n_intervals, NODES, n).astype(complex)
         self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
         self.row_scale = np.column_stack([1 / scale.L, 1 / scale.L, np.ones_like(scale.L), scale.L])
 
@@ -220,7 +221,7 @@ class _Residuals:
         r = np.concatenate([r_pen / norm[:, None], r_hinge], axis=1)
         J = np.concatenate([J_pen / norm[:, None, None], J_hinge], axis=1) * to_p[:, None, :]
         h, A = self._end(rows, coeffs, S)
-        merit = np.einsum("br,br->b", r, r) + EQUALITY_WEIGHT * np.einsum("bi,bi->b", h, h)
+        merit = (r * r).sum(axis=1) + EQUALITY_WEIGHT * (h * h).sum(axis=1)
         worst_short, worst_hinge = short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT)
         small_h = np.abs(h).max(axis=1) <= 1e-7
         done = (worst_short <= DONE_SHORT_FRACTION * self.p.margin_mm) & (worst_hinge <= DONE_HINGE_EXCESS) & small_h
@@ -238,11 +239,13 @@ class _Residuals:
         zero = np.zeros((B, 1), complex)
         xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
             [zero, np.cumsum(e.reshape(B, -1, NODES).sum(axis=2), axis=1)], axis=1)
-        # d theta / d c_k = s^(k+1) / (k+1) at the nodes; point j integrates the nodes before it
-        powers = np.cumprod(np.broadcast_to(s_nodes[..., None], s_nodes.shape + (n1,)), axis=2)  # s^1 .. s^(n+1)
-        eP = (e[..., None] * powers[..., 1:]) * self.inv_k1  # exp(i theta) ds s^(k+1) / (k+1), (B, 3M, n)
-        dxy_dc = 1j * np.cumsum(eP.reshape(B, -1, NODES, n1 - 1).sum(axis=2), axis=1)
-        dxy_dc = np.concatenate([np.zeros((B, 1, n1 - 1), complex), dxy_dc], axis=1)
+        # d theta / d c_k = s^(k+1) / (k+1) = S^(k+1) u^(k+1) / (k+1) at the nodes, and point j
+        # integrates the nodes before it: a product with the u table per interval, then a cumulative sum
+        per_interval = np.matmul(e.reshape(B, -1, NODES).transpose(1, 0, 2), self.node_pow)  # (M, B, n)
+        dxy_dc = np.empty((len(u), B, n1 - 1), complex)
+        dxy_dc[0] = 0.0
+        np.cumsum(per_interval, axis=0, out=dxy_dc[1:])
+        dxy_dc = dxy_dc.transpose(1, 0, 2) * (1j * S[:, None] ** np.arange(2, n1 + 1))[:, None, :]
         dxy_dS = u * np.exp(1j * polyval_rows(th_poly, S[:, None] * u))  # d s_j / d S = u_j: along the path
         sd, gx, gy = self.p.field.grid.bilinear_with_gradient(self.p.field.signed_mm, xy.real, xy.imag)
         short = np.maximum(0.0, self.p.field.clearance_mm + self.p.margin_mm - sd)
@@ -279,8 +282,9 @@ class _Residuals:
 
 def _kkt_step(J, r, A, h, lam):
     """dz of min |J dz + r|^2 + lam |D dz|^2 s.t. A dz = -h for each row (D^2 = diag(J'J) + eps)."""
-    H = np.einsum("bri,brj->bij", J, J)
-    g = np.einsum("bri,br->bi", J, r)
+    Jt = np.swapaxes(J, 1, 2)
+    H = Jt @ J
+    g = (Jt @ r[..., None])[..., 0]
     n = H.shape[-1]
     diag = np.einsum("bii->bi", H)
     damping = lam[:, None] * (diag + 1e-9 * (diag.max(axis=1, keepdims=True) + 1e-12))

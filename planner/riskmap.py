@@ -26,8 +26,31 @@ _SIDECAR_KEYS = {"mm_per_px", "level_names", "provenance"}
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+class RiskLevels:
+    """What a risk map and a risk volume share: `levels` (the six grey levels) and the `path` of
+    the file they came from."""
+
+    levels: np.ndarray
+    path: Path | None
+
+    @property
+    def avoid(self) -> np.ndarray:
+        """Boolean mask of Avoid pixels or voxels."""
+        return self.levels == AVOID
+
+    @property
+    def risk(self) -> np.ndarray:
+        """Per-pixel or per-voxel risk r = level / 255 in [0, 1]."""
+        return self.levels / 255.0
+
+    def sha256(self) -> str:
+        """Hash of the file the levels came from (of the level bytes when made in memory)."""
+        data = self.path.read_bytes() if self.path else self.levels.tobytes()
+        return hashlib.sha256(data).hexdigest()
+
+
 @dataclass(frozen=True)
-class RiskMap:
+class RiskMap(RiskLevels):
     """A risk map in the world frame of `planner.frame` (levels stored in PNG row order)."""
 
     levels: np.ndarray
@@ -39,21 +62,6 @@ class RiskMap:
     @property
     def grid(self) -> Grid:
         return Grid(self.levels.shape, self.mm_per_px)
-
-    @property
-    def avoid(self) -> np.ndarray:
-        """Boolean mask of Avoid pixels (PNG order)."""
-        return self.levels == AVOID
-
-    @property
-    def risk(self) -> np.ndarray:
-        """Per-pixel risk r = level / 255 in [0, 1] (PNG order)."""
-        return self.levels / 255.0
-
-    def sha256(self) -> str:
-        """Hash of the PNG file the map came from (of the level bytes for an in-memory map)."""
-        data = self.path.read_bytes() if self.path else self.levels.tobytes()
-        return hashlib.sha256(data).hexdigest()
 
     def sidecar_sha256(self) -> str | None:
         """Hash of the sidecar NAME.toml beside the PNG, None when there is none (or no file)."""

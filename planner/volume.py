@@ -9,7 +9,6 @@ finite, invertible affine (nibabel's choice of sform or qform). Needs nibabel (i
 """
 
 import gzip
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,14 +17,14 @@ import numpy as np
 from planner.errors import InputError
 from planner.frame3d import VoxelGrid, check_affine
 from planner.io import atomic_write_bytes
-from planner.riskmap import AVOID, check_level_values, check_levels
+from planner.riskmap import RiskLevels, check_level_values, check_levels
 
 MAX_VOXELS = 512**3
 NIFTI_SUFFIXES = (".nii", ".nii.gz")
 
 
 @dataclass(frozen=True)
-class RiskVolume:
+class RiskVolume(RiskLevels):
     """Six-level risk voxels `levels` (uint8, shape grid.shape) on `grid`. `frame_header` is the
     NIfTI header the grid was read from, if any: saving copies its qform and sform verbatim, so
     the written affine is bit for bit the one read (not re-encoded from `grid.affine`)."""
@@ -35,20 +34,6 @@ class RiskVolume:
     path: Path | None = field(default=None, compare=False)
     frame_header: object = field(default=None, compare=False, repr=False)
 
-    @property
-    def avoid(self) -> np.ndarray:
-        """Boolean mask of Avoid voxels."""
-        return self.levels == AVOID
-
-    @property
-    def risk(self) -> np.ndarray:
-        """Per-voxel risk r = level / 255 in [0, 1]."""
-        return self.levels / 255.0
-
-    def sha256(self) -> str:
-        """Hash of the file the volume came from (of the level bytes for an in-memory volume)."""
-        data = self.path.read_bytes() if self.path else self.levels.tobytes()
-        return hashlib.sha256(data).hexdigest()
 
 
 def _nibabel():

@@ -63,6 +63,7 @@ def test_simulate_with_noise_logs_the_measured_pose(cli, demo, tmp_path):
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (installed by .ci/run)")
 @pytest.mark.parametrize("width, height", [(1200, 900), (900, 1200)])
 def test_recording_html_draws_the_scene_offline(demo, tmp_path, width, height):
+    from planner.frame import Grid
     from sting_sim.cli.simulate import _window
 
     _, out = demo
@@ -85,11 +86,14 @@ def test_recording_html_draws_the_scene_offline(demo, tmp_path, width, height):
     assert teal.sum() > 200
 
     # Meshcat's background here is white like the map's 255 level, so the framing is checked on the
-    # selected path instead: with the map window fitted whole and centred in the pane, the path's
-    # bounding box lands where that fit puts it (give or take the tip sphere and the ribbon width).
+    # selected path instead: with the window (the whole map and the paths) fitted whole and centred
+    # in the pane, the path's bounding box lands where that fit puts it (give or take the tip sphere
+    # and the ribbon width).
     plan, log = json.loads((out / "plan.json").read_text()), json.loads((out / "sim.json").read_text())["log"]
     path_xy = (np.array(plan["path"]["x"]), np.array(plan["path"]["y"]))
-    x0, x1, y0, y1 = _window(SimpleNamespace(sampled_xy=path_xy), SimpleNamespace(x=np.array(log["x"]), y=np.array(log["y"])))
+    grid = Grid(tuple(plan["map"]["shape"]), plan["map"]["mm_per_px"])
+    x0, x1, y0, y1 = _window(path_xy, SimpleNamespace(x=np.array(log["x"]), y=np.array(log["y"])), grid)
+    assert x0 < 0 < grid.width_mm < x1 and y0 < 0 < grid.height_mm < y1  # the whole map in view
     px_per_mm = min(width / (x1 - x0), height / (y1 - y0))  # the window just fits
     px, py = np.array(plan["path"]["x"]), np.array(plan["path"]["y"])
     expected = np.array([width / 2 + (px.min() - (x0 + x1) / 2) * px_per_mm,  # left, right, top, bottom [px]

@@ -113,12 +113,12 @@ def _candidate_lines(plan: LoadedPlan):
     return lines
 
 
-def _window(plan: LoadedPlan, log: SimLog, margin=20.0):
-    xs = np.concatenate([plan.sampled_xy[0], log.x])
-    ys = np.concatenate([plan.sampled_xy[1], log.y])
-    half = max(np.ptp(xs), np.ptp(ys)) / 2 + margin
-    cx, cy = (xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2
-    return cx - half, cx + half, cy - half, cy + half
+def _window(sampled_xy, log: SimLog, grid, margin_mm: float = 5.0):
+    """(x0, x1, y0, y1) [mm] the recording frames: the whole map, the planned path and the
+    executed one (which may leave the map), with a margin."""
+    xs = np.concatenate([[0.0, grid.width_mm], sampled_xy[0], log.x])
+    ys = np.concatenate([[0.0, grid.height_mm], sampled_xy[1], log.y])
+    return xs.min() - margin_mm, xs.max() + margin_mm, ys.min() - margin_mm, ys.max() + margin_mm
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,8 @@ def write_sim(run: SimRun, folder: Path, plan_name) -> None:
     figures.tracking_figure(log, run.reference, run.probe, config.speed, folder / "tracking.png",
                             title=f"{make_law(config.controller, config.omega).name} controller")
     write_recording(folder / "recording.html", run.riskmap, run.field_, _candidate_lines(run.plan),
-                    run.plan.sampled_xy, log, run.probe.outer_diameter_mm, _window(run.plan, log))
+                    run.plan.sampled_xy, log, run.probe.outer_diameter_mm,
+                    _window(run.plan.sampled_xy, log, run.riskmap.grid))
     atomic_write_json(folder / "sim.json", sim_record(plan_name, run.plan, log, run.metrics, run.probe, config,
                                                       run.dist))
 

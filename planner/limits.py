@@ -74,6 +74,10 @@ MAX_JOBS = max(2, os.cpu_count() or 1)
 # Seeds: numpy accepts any non-negative int, but a 400-digit one is a typing accident.
 MAX_SEED = 2**63 - 1
 
+# Headings in one range (A:B:N): a fan has at most 10 000 candidates (planner.workspace), so a
+# longer range is refused before its N floats are made.
+MAX_HEADINGS = 10_000
+
 # spiral postures [mm]: within a kilometre of the origin, so that S^4 and x + dx stay well inside
 # a float's range and precision.
 MAX_COORDINATE_MM = 1e6

@@ -21,6 +21,7 @@ from pathlib import Path
 from planner.errors import InputError
 from planner.fan import PlanQuery
 from planner.io import finite_float, read_toml
+from planner.limits import MAX_HEADINGS, check_at_most
 from planner.probe import ProbeModel
 
 _TOP = {"schema": str, "name": str, "description": str, "map": str, "probe": str,
@@ -89,6 +90,7 @@ def linspace_thetas(theta_min: float, theta_max: float, count: int) -> tuple[flo
     """count headings from theta_min to theta_max inclusive [rad]; rejects empty or reversed."""
     if count < 1:
         raise InputError(f"the heading count must be at least 1, got {count}")
+    check_at_most("the heading count", count, MAX_HEADINGS)
     if theta_max < theta_min or (theta_max == theta_min and count > 1):
         raise InputError(f"heading range {theta_min}:{theta_max} is empty or reversed")
     if count == 1:

@@ -87,6 +87,7 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
     (["--weights=-0.2,0.6,0.6"], "sum to 1"),
     (["--theta-range=-1:-2:5"], "empty or reversed"),
     (["--theta-range=-1:1:0"], "at least 1"),
+    (["--theta-range=-1.8:-1.7:10000000"], "heading count 10000000 is beyond the limit of 10000"),
     (["--target", "110,120,0"], "inside an obstacle"),
     (["--start=110,171,-1.3,0"], "too close to Avoid"),
     (["--start=250,10,0,0"], "outside the map"),

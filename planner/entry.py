@@ -149,6 +149,10 @@ def entry_poses(ws: Workspace, start, span_mm: float, step_mm: float, headings=N
                          f"({outline.length_mm / 2:.1f} mm)")
     s0, depth = outline.nearest(x0, y0)
     n = int(math.floor(span / step + 1e-9))
+    count = (2 * n + 1) * len(offsets)  # every pose is at least one candidate: refuse before allocating
+    if count > MAX_ENTRY_CANDIDATES:
+        raise InputError(f"the entry search has {count} entry poses (span {span:g} mm, step {step:g} mm, "
+                         f"{len(offsets)} headings); the limit is {MAX_ENTRY_CANDIDATES} candidates")
     arcs = np.arange(-n, n + 1) * step
     points, normals = outline.at(s0 + arcs)
     xy = points + depth * normals

@@ -177,6 +177,8 @@ def run_in_process(*argv):
     (["--entry-span", "4", "--entry-step", "2", "--entry-headings=-2:2:5"], "within"),
     (["--entry-span", "30", "--entry-step", "0.1", "--entry-headings=-0.5:0.5:10"], "the limit is 200000"),
     (["--entry-span", "4", "--entry-step", "2", "--start=100,150,-1.5,0"], "inside an obstacle"),
+    (["--entry-span", "5", "--entry-step", "1e-9"], "the limit is 200000 candidates"),
+    (["--entry-span", "4", "--entry-step", "2", "--entry-headings=-0.1:0.1:100000000"], "beyond the limit of 10000"),
 ])
 def test_bad_entry_search_input_one_line_exit_2_and_no_files(tmp_path, extra, words):
     out = tmp_path / "out"

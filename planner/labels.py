@@ -51,8 +51,10 @@ def load_label_map(path) -> LabelMap:
         raise InputError(f"{path}: needs a [labels] table mapping integer labels to level names")
     levels = {}
     for key, name in table.items():
-        if not re.fullmatch(r"[+-]?\d+", key):
-            raise InputError(f"{path}: label {key!r} in [labels] is not an integer")
+        if not re.fullmatch(r"[+-]?[0-9]{1,19}", key):  # ASCII digits; int64 labels have at most 19
+            raise InputError(f"{path}: label {key[:40]!r} in [labels] is not an integer of at most 19 digits")
+        if int(key) in levels:
+            raise InputError(f"{path}: label {int(key)} appears twice in [labels] (as {key!r} and another spelling)")
         levels[int(key)] = _level(name, f"{path}: label {key}")
     default = _level(meta["default"], f"{path}: default") if "default" in meta else None
     return LabelMap(levels, default)

@@ -111,6 +111,9 @@ def bad_inputs(tmp_path):
         "malformed": 'schema = "sting-labels/1"\n[labels\n',
         "schema": 'schema = "sting-labels/2"\n[labels]\n0 = "Avoid"\n',
         "key": 'schema = "sting-labels/1"\n[labels]\nventricle = "Avoid"\n',
+        "huge key": 'schema = "sting-labels/1"\n[labels]\n' + "9" * 5000 + ' = "Avoid"\n',
+        "unicode key": 'schema = "sting-labels/1"\n[labels]\n"\u0664" = "Avoid"\n',
+        "twice": 'schema = "sting-labels/1"\n[labels]\n4 = "Avoid"\n"+4" = "Common"\n',
     }
     for k, text in maps.items():
         (tmp_path / f"{k}.toml").write_text(text)
@@ -130,6 +133,9 @@ def bad_inputs(tmp_path):
         "malformed toml": (run(good, tmp_path / "malformed.toml"), "malformed TOML"),
         "wrong schema": (run(good, tmp_path / "schema.toml"), "schema must be 'sting-labels/1'"),
         "non-integer key": (run(good, tmp_path / "key.toml"), "label 'ventricle' in [labels] is not an integer"),
+        "huge key": (run(good, tmp_path / "huge key.toml"), "is not an integer of at most 19 digits"),
+        "unicode key": (run(good, tmp_path / "unicode key.toml"), "is not an integer"),
+        "label twice": (run(good, tmp_path / "twice.toml"), "label 4 appears twice"),
         "unwritable out": (run(good, out=blocker / "out.nii.gz"), "is a file, not a folder"),
         "out suffix": (run(good, out=tmp_path / "out.png"), "--out must name a .nii or .nii.gz file"),
         "no labels": (["riskmap", "--nifti", good, "--out", tmp_path / "out.nii.gz"], "--nifti needs --labels"),
@@ -144,7 +150,8 @@ def bad_inputs(tmp_path):
 
 
 CASES = ["not nifti", "missing", "4-D", "singular affine", "non-integer", "unmapped", "level name", "malformed toml",
-         "wrong schema", "non-integer key", "unwritable out", "out suffix", "no labels", "volume and nifti",
+         "wrong schema", "non-integer key", "huge key", "unicode key",
+         "label twice", "unwritable out", "out suffix", "no labels", "volume and nifti",
          "volume and mni-y", "labels alone", "volume and labels", "mgh"]
 
 

@@ -6,6 +6,7 @@ from importlib.resources import files
 from pathlib import Path
 
 from planner.errors import InputError
+from planner.io import as_path
 
 
 def _bundled(name: str) -> Path:
@@ -25,7 +26,7 @@ DEFAULT_SCENARIO = SCENARIOS / "default.toml"
 def resolve_scenario(name_or_path) -> Path:
     """A scenario file: an existing path, else the bundled scenario of that name ('default',
     'left', 'paper'; with or without '.toml'). InputError names the bundled ones otherwise."""
-    path = Path(name_or_path)
+    path = as_path(name_or_path, "the scenario")
     if path.is_file():
         return path
     bundled = SCENARIOS / (path.name if path.suffix == ".toml" else f"{path.name}.toml")

@@ -21,6 +21,13 @@ from planner.limits import MAX_INPUT_FILE_BYTES
 LOCK_NAME = ".sting-sim.lock"
 
 
+def as_path(value, what: str) -> Path:
+    """`value` (a str or os.PathLike) as a Path; InputError for None, a number or anything else."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise InputError(f"{what} must be a file path (str or Path), got {type(value).__name__}")
+    return Path(value)
+
+
 def read_input_bytes(path, what: str) -> bytes:
     """The bytes of an input file; InputError '<what> not found: PATH', '... is a folder', or
     '... is larger than the limit' (checked before reading), or the OS's reason it cannot be read."""
@@ -111,11 +118,12 @@ def finite_float(value, where: str) -> float:
     except OverflowError:
         out = math.inf
     if not math.isfinite(out):
-        raise InputError(f"{where} must be a finite number, got {_short(value)}")
+        raise InputError(f"{where} must be a finite number, got {short_repr(value)}")
     return out
 
 
-def _short(value) -> str:
+def short_repr(value) -> str:
+    """repr(value), cut to ~40 characters for a one-line message."""
     text = repr(value)
     return text if len(text) <= 40 else f"{text[:20]}...({len(text)} characters)"
 

@@ -9,12 +9,15 @@ Poses are in the world frame of `planner.frame` (mm, rad, 1/mm).
 """
 
 import math
+import numbers
+from collections.abc import Mapping, Set
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
+from planner.io import as_path, short_repr
 from planner.fan import PlanQuery, PlanResult, plan_fan, plan_fans
 from planner.names import METHODS, OPTIMIZERS
 from planner.probe import ProbeModel, load_probe
@@ -40,6 +43,8 @@ class Workspace:
     def __init__(self, riskmap: RiskMap, probe: ProbeModel, scenario: Scenario | None = None):
         if not isinstance(riskmap, RiskMap) or not isinstance(probe, ProbeModel):
             raise InputError("Workspace needs a RiskMap and a ProbeModel (see load_riskmap, load_probe)")
+        if scenario is not None and not isinstance(scenario, Scenario):
+            raise InputError(f"Workspace's scenario must be a Scenario (see load_scenario), got {type(scenario).__name__}")
         object.__setattr__(self, "riskmap", riskmap)
         object.__setattr__(self, "probe", probe)
         object.__setattr__(self, "field", build_clearance_field(riskmap, probe.clearance_mm))
@@ -51,14 +56,16 @@ class Workspace:
         'paper'), optionally with another map or probe file."""
         scenario = load_scenario(resolve_scenario(name_or_path))
         if map_path is not None:
-            scenario = replace(scenario, map_path=Path(map_path))
-        probe = load_probe(probe_path or scenario.probe_path or DEFAULT_PROBE)
+            scenario = replace(scenario, map_path=as_path(map_path, "map_path"))
+        probe = load_probe(as_path(probe_path, "probe_path") if probe_path is not None
+                           else scenario.probe_path or DEFAULT_PROBE)
         return cls(load_riskmap(scenario.map_path), probe, scenario)
 
     @classmethod
     def from_files(cls, map_path, probe_path=None) -> "Workspace":
         """A workspace without a scenario: a risk-map PNG and a probe TOML (default: the bundled one)."""
-        return cls(load_riskmap(map_path), load_probe(probe_path or DEFAULT_PROBE))
+        probe = DEFAULT_PROBE if probe_path is None else as_path(probe_path, "probe_path")
+        return cls(load_riskmap(as_path(map_path, "map_path")), load_probe(probe))
 
     @property
     def name(self) -> str:
@@ -82,6 +89,7 @@ class Workspace:
         else:
             if "start" not in changes or "target" not in changes:
                 raise InputError("a workspace without a scenario needs start and target")
+            changes["start"], changes["target"] = _start(changes["start"]), _target(changes["target"])
             base = PlanQuery(start=changes["start"], target=changes["target"], thetas=(0.0,),
                              kappa_max=self.probe.kappa_max_per_mm, dkappa_max=self.probe.dkappa_max_per_mm2,
                              clearance_mm=self.probe.clearance_mm)
@@ -136,6 +144,8 @@ def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
     together (see planner.fan.plan_fans), which is much faster than one plan() each."""
     if not isinstance(workspace, Workspace):
         raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
+    if isinstance(queries, (PlanQuery, str, bytes, Mapping)) or not hasattr(queries, "__iter__"):
+        raise InputError(f"plan_many needs a list of PlanQuery (from Workspace.query), got {type(queries).__name__}")
     checked = [workspace.validate(q) for q in queries]
     if not checked:
         return []
@@ -150,19 +160,21 @@ def _chord_fan(start, target) -> tuple[float, ...]:
 def _numbers(value, count, what) -> tuple[float, ...]:
     """`value` as a tuple of `count` finite floats (count None: any length), or InputError."""
     try:
+        if isinstance(value, (str, bytes, Mapping, Set)):  # characters, keys or an unordered set: no sequence
+            raise TypeError
         items = tuple(value)
     except TypeError:
-        raise InputError(f"{what} must be a sequence of numbers, got {value!r}") from None
+        raise InputError(f"{what} must be a sequence of numbers, got {short_repr(value)}") from None
     if count is not None and len(items) != count:
         raise InputError(f"{what} needs {count} numbers, got {len(items)}")
     out = []
     for v in items:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) and not hasattr(v, "__float__"):
-            raise InputError(f"{what} must hold numbers, got {v!r}")
+        if isinstance(v, (bool, str, bytes)) or not isinstance(v, (int, float)) and not hasattr(v, "__float__"):
+            raise InputError(f"{what} must hold numbers, got {short_repr(v)}")
         try:
             f = float(v)
         except (OverflowError, TypeError, ValueError):
-            raise InputError(f"{what}: {v!r} is not a finite number") from None
+            raise InputError(f"{what}: {short_repr(v)} is not a finite number") from None
         if not math.isfinite(f):
             raise InputError(f"{what} has a NaN or infinite value")
         out.append(f)
@@ -173,12 +185,19 @@ def _normalised(q: PlanQuery) -> PlanQuery:
     kappas = None if q.arrival_kappas is None else _numbers(q.arrival_kappas, None, "arrival_kappas")
     (kappa_max, dkappa_max, clearance) = _numbers((q.kappa_max, q.dkappa_max, q.clearance_mm), 3,
                                                   "kappa_max, dkappa_max and clearance_mm")
-    if isinstance(q.max_order, bool) or not isinstance(q.max_order, int):
+    if isinstance(q.max_order, bool) or not isinstance(q.max_order, numbers.Integral):  # numpy ints too
         raise InputError(f"max_order must be an integer, got {q.max_order!r}")
-    return replace(q, start=_numbers(q.start, 4, "start (x, y, theta, kappa)"),
-                   target=_numbers(q.target, 3, "target (x, y, kappa)"), thetas=_numbers(q.thetas, None, "thetas"),
+    return replace(q, start=_start(q.start), target=_target(q.target), thetas=_numbers(q.thetas, None, "thetas"),
                    weights=_numbers(q.weights, 3, "weights (alpha, beta, gamma)"), arrival_kappas=kappas,
-                   kappa_max=kappa_max, dkappa_max=dkappa_max, clearance_mm=clearance)
+                   kappa_max=kappa_max, dkappa_max=dkappa_max, clearance_mm=clearance, max_order=int(q.max_order))
+
+
+def _start(value) -> tuple[float, ...]:
+    return _numbers(value, 4, "start (x, y, theta, kappa)")
+
+
+def _target(value) -> tuple[float, ...]:
+    return _numbers(value, 3, "target (x, y, kappa)")
 
 
 def _check_settings(q: PlanQuery) -> None:

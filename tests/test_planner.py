@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner.costs import PenetrationCost, gaussian_window, inverse_distance_cost, window_cost
-from planner import InputError, ProbeModel, Workspace, plan
+from planner import InputError, ProbeModel, Workspace, plan, plan_many
 from planner.cspace import build_clearance_field
 from planner.fan import evaluate, select
 from planner.riskmap import AVOID, RiskMap
@@ -168,10 +168,39 @@ def test_the_front_door_plans_a_bundled_scenario_by_name():
     (dict(thetas=tuple(np.linspace(-1, 1, 20_001))), "the limit is 10000"),
     (dict(target=(60.0, 60.0, 0.0)), "inside an obstacle"),
     (dict(start=(500.0, 58.0, 0.0, 0.0)), "outside the map"),
+    (dict(thetas={0.1: 1}), "must be a sequence"),
+    (dict(thetas={0.1, 0.2}), "must be a sequence"),
+    (dict(thetas="0.1"), "must be a sequence"),
+    (dict(thetas=np.array(["0.1"])), "must hold numbers"),
+    (dict(start=(10**400, 58.0, 0.0, 0.0)), r"\(401 characters\) is not a finite number"),
 ])
 def test_plan_refuses_a_bad_query_with_input_error(change, words):
     with pytest.raises(InputError, match=words):
         plan(dataclasses.replace(QUERY, **change), WS)
+
+
+def test_a_numpy_integer_max_order_is_an_integer():
+    assert WS.validate(dataclasses.replace(QUERY, max_order=np.int64(5))).max_order == 5
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda: plan_many(None, WS), "plan_many needs a list of PlanQuery"),
+    (lambda: plan_many(QUERY, WS), "got PlanQuery"),
+    (lambda: plan_many(3, WS), "plan_many needs a list of PlanQuery"),
+    (lambda: Workspace.from_scenario(None), "the scenario must be a file path"),
+    (lambda: Workspace.from_scenario(3), "the scenario must be a file path"),
+    (lambda: Workspace.from_scenario("default", map_path=3), "map_path must be a file path"),
+    (lambda: Workspace.from_scenario("default", probe_path=1.0), "probe_path must be a file path"),
+    (lambda: Workspace.from_files(None), "map_path must be a file path"),
+    (lambda: Workspace(DISK_MAP, PROBE, "default"), "scenario must be a Scenario"),
+    (lambda: WS.query(start="abcd", target=(105.0, 62.0, 0.0)), "must be a sequence of numbers"),
+    (lambda: WS.query(start=(15.0,), target=(105.0, 62.0, 0.0)), "needs 4 numbers"),
+    (lambda: WS.query(start=(None, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0)), "must hold numbers"),
+    (lambda: WS.query(start=(15.0, 58.0, 0.0, 0.0), target=5), "must be a sequence of numbers"),
+])
+def test_the_front_door_refuses_wrong_types_with_input_error(call, words):
+    with pytest.raises(InputError, match=words):
+        call()
 
 
 def test_a_query_whose_clearance_differs_from_the_field_is_refused():

@@ -77,6 +77,9 @@ MAX_SEED = 2**63 - 1
 # Headings in one range (A:B:N): a fan has at most 10 000 candidates (planner.workspace), so a
 # longer range is refused before its N floats are made.
 MAX_HEADINGS = 10_000
+# Headings [rad]: 16 turns either way; beyond it sin and cos of a float lose their precision
+# (at 1e17 rad one ulp is 16 rad) and a "heading" is a unit mistake or garbage.
+MAX_ANGLE_RAD = 100.0
 
 # spiral postures [mm]: within a kilometre of the origin, so that S^4 and x + dx stay well inside
 # a float's range and precision.

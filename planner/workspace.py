@@ -18,6 +18,7 @@ from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
 from planner.io import as_path, short_repr
+from planner.limits import MAX_ANGLE_RAD
 from planner.fan import PlanQuery, PlanResult, plan_fan, plan_fans
 from planner.names import METHODS, OPTIMIZERS
 from planner.probe import ProbeModel, load_probe
@@ -211,6 +212,11 @@ def _check_settings(q: PlanQuery) -> None:
         raise InputError("the heading range is empty")
     if any(b < a for a, b in zip(q.thetas, q.thetas[1:])):
         raise InputError("the heading range is reversed")
+    if max(abs(q.start[2]), abs(q.thetas[0]), abs(q.thetas[-1])) > MAX_ANGLE_RAD:
+        raise InputError(f"headings must lie within +-{MAX_ANGLE_RAD:g} rad, got start {q.start[2]:g}, "
+                         f"thetas {q.thetas[0]:g}..{q.thetas[-1]:g}")
+    if q.start[:2] == q.target[:2]:
+        raise InputError(f"start and target are the same point ({q.start[0]:g}, {q.start[1]:g}) mm")
     if q.arrival_kappas is not None and not q.arrival_kappas:
         raise InputError("arrival_kappas is empty (use None for the target's curvature)")
     count = len(q.thetas) * len(q.arrival_kappas or (0,))

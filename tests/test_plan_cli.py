@@ -93,6 +93,8 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
     (["--start=250,10,0,0"], "outside the map"),
     (["--target", "121,85,0.5"], "exceeds kappa_max"),
     (["--start", "nan,1,1,0"], "NaN"),
+    (["--theta-range", "1e300:1e301:2"], "headings must lie within +-100 rad"),
+    (["--start", "121,85,0,0"], "start and target are the same point"),
     (["--map", "/nonexistent.png"], "not found"),
 ])
 def test_bad_plan_input_one_line_exit_2_and_no_files(cli, tmp_path, extra, words):

@@ -172,7 +172,10 @@ def test_the_front_door_plans_a_bundled_scenario_by_name():
     (dict(thetas={0.1, 0.2}), "must be a sequence"),
     (dict(thetas="0.1"), "must be a sequence"),
     (dict(thetas=np.array(["0.1"])), "must hold numbers"),
+    (dict(thetas=(1e17,)), "within \\+-100 rad"),
+    (dict(start=(15.0, 58.0, 1e300, 0.0)), "within \\+-100 rad"),
     (dict(start=(10**400, 58.0, 0.0, 0.0)), r"\(401 characters\) is not a finite number"),
+    (dict(start=(105.0, 62.0, 0.0, 0.0)), "start and target are the same point"),
 ])
 def test_plan_refuses_a_bad_query_with_input_error(change, words):
     with pytest.raises(InputError, match=words):

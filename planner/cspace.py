@@ -10,6 +10,8 @@ space is Avoid dilated by D_c: exactly the pixels whose centre is closer than D_
 centre (an OpenCV dilation with a disk; tests check it against the EDT threshold).
 """
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import cv2
@@ -82,6 +84,9 @@ def build_clearance_field(riskmap: RiskMap, clearance_mm: float) -> ClearanceFie
     would take minutes).
     """
     grid = riskmap.grid
+    if isinstance(clearance_mm, bool) or not isinstance(clearance_mm, numbers.Real) or not (
+            math.isfinite(clearance_mm) and clearance_mm > 0):
+        raise InputError(f"the required clearance must be a positive finite number of mm, got {clearance_mm!r}")
     if not clearance_mm < min(grid.width_mm, grid.height_mm):
         raise InputError(f"the required clearance {clearance_mm:g} mm is not smaller than the map "
                          f"({grid.width_mm:g} x {grid.height_mm:g} mm)")

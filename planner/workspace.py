@@ -44,6 +44,12 @@ class Workspace:
     def __init__(self, riskmap: RiskMap, probe: ProbeModel, scenario: Scenario | None = None):
         if not isinstance(riskmap, RiskMap) or not isinstance(probe, ProbeModel):
             raise InputError("Workspace needs a RiskMap and a ProbeModel (see load_riskmap, load_probe)")
+        for f in fields(ProbeModel):  # a ProbeModel made by hand has not been through load_probe's checks
+            value = getattr(probe, f.name)
+            if f.name != "name" and (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                                     or not (math.isfinite(value) and value > 0)):
+                raise InputError(f"Workspace's probe {probe.name!r}: {f.name} must be a positive finite number, "
+                                 f"got {value!r}")
         if scenario is not None and not isinstance(scenario, Scenario):
             raise InputError(f"Workspace's scenario must be a Scenario (see load_scenario), got {type(scenario).__name__}")
         object.__setattr__(self, "riskmap", riskmap)

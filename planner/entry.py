@@ -31,6 +31,7 @@ from scipy import ndimage
 
 from planner.cspace import disk_kernel
 from planner.errors import InputError
+from planner.limits import MAX_BATCH_CANDIDATES
 from planner.fan import PlanQuery, PlanResult, select
 from planner.names import FEASIBLE
 from planner.workspace import Workspace, plan_many
@@ -40,7 +41,7 @@ from planner.workspace import Workspace, plan_many
 OUTLINE_SMOOTHING_MM = 5.0
 OUTLINE_CLOSING_MM = 8.0  # Avoid slits narrower than twice this (the fissure, sulci) are bridged
 OUTLINE_SPACING_MM = 0.05  # arc-length resampling of the smoothed outline
-MAX_ENTRY_CANDIDATES = 200_000  # entry poses x arrival headings x arrival curvatures, in all
+MAX_ENTRY_CANDIDATES = MAX_BATCH_CANDIDATES  # entry poses x arrival headings x arrival curvatures, in all
 MAX_HEADING_OFFSET = math.pi / 2  # rad from the inward normal; beyond it a heading points outwards
 
 

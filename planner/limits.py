@@ -77,6 +77,10 @@ MAX_SEED = 2**63 - 1
 # Headings in one range (A:B:N): a fan has at most 10 000 candidates (planner.workspace), so a
 # longer range is refused before its N floats are made.
 MAX_HEADINGS = 10_000
+# Candidates planned together (plan_many, the entry search): 200 000 take ~15 s and ~0.4 GB;
+# ten million would take tens of GB.
+MAX_BATCH_CANDIDATES = 200_000
+
 # Headings [rad]: 16 turns either way; beyond it sin and cos of a float lose their precision
 # (at 1e17 rad one ulp is 16 rad) and a "heading" is a unit mistake or garbage.
 MAX_ANGLE_RAD = 100.0

@@ -18,7 +18,7 @@ from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
 from planner.io import as_path, short_repr
-from planner.limits import MAX_ANGLE_RAD
+from planner.limits import MAX_ANGLE_RAD, MAX_BATCH_CANDIDATES
 from planner.fan import PlanQuery, PlanResult, plan_fan, plan_fans
 from planner.names import METHODS, OPTIMIZERS
 from planner.probe import ProbeModel, load_probe
@@ -156,6 +156,10 @@ def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
     checked = [workspace.validate(q) for q in queries]
     if not checked:
         return []
+    total = sum(len(q.thetas) * len(q.arrival_kappas or (0,)) for q in checked)
+    if total > MAX_BATCH_CANDIDATES:
+        raise InputError(f"plan_many has {len(checked)} queries with {total} candidates in all; "
+                         f"the limit is {MAX_BATCH_CANDIDATES}")
     return plan_fans(checked, workspace.riskmap, workspace.field)
 
 

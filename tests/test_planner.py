@@ -190,6 +190,8 @@ def test_a_numpy_integer_max_order_is_an_integer():
     (lambda: plan_many(None, WS), "plan_many needs a list of PlanQuery"),
     (lambda: plan_many(QUERY, WS), "got PlanQuery"),
     (lambda: plan_many(3, WS), "plan_many needs a list of PlanQuery"),
+    (lambda: plan_many([dataclasses.replace(QUERY, thetas=tuple(np.linspace(-1, 1, 10_000)))] * 21, WS),
+     "210000 candidates in all; the limit is 200000"),
     (lambda: Workspace.from_scenario(None), "the scenario must be a file path"),
     (lambda: Workspace.from_scenario(3), "the scenario must be a file path"),
     (lambda: Workspace.from_scenario("default", map_path=3), "map_path must be a file path"),

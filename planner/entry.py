@@ -31,6 +31,7 @@ from scipy import ndimage
 
 from planner.cspace import disk_kernel
 from planner.errors import InputError
+from planner.limits import MAX_BATCH_CANDIDATES
 from planner.fan import PlanQuery, PlanResult, select
 from planner.names import FEASIBLE
 from planner.workspace import Workspace, plan_many
@@ -40,7 +41,7 @@ from planner.workspace import Workspace, plan_many
 OUTLINE_SMOOTHING_MM = 5.0
 OUTLINE_CLOSING_MM = 8.0  # Avoid slits narrower than twice this (the fissure, sulci) are bridged
 OUTLINE_SPACING_MM = 0.05  # arc-length resampling of the smoothed outline
-MAX_ENTRY_CANDIDATES = 200_000  # entry poses x arrival headings x arrival curvatures, in all
+MAX_ENTRY_CANDIDATES = MAX_BATCH_CANDIDATES  # entry poses x arrival headings x arrival curvatures, in all
 MAX_HEADING_OFFSET = math.pi / 2  # rad from the inward normal; beyond it a heading points outwards
 
 
@@ -149,6 +150,10 @@ def entry_poses(ws: Workspace, start, span_mm: float, step_mm: float, headings=N
                          f"({outline.length_mm / 2:.1f} mm)")
     s0, depth = outline.nearest(x0, y0)
     n = int(math.floor(span / step + 1e-9))
+    count = (2 * n + 1) * len(offsets)  # every pose is at least one candidate: refuse before allocating
+    if count > MAX_ENTRY_CANDIDATES:
+        raise InputError(f"the entry search has {count} entry poses (span {span:g} mm, step {step:g} mm, "
+                         f"{len(offsets)} headings); the limit is {MAX_ENTRY_CANDIDATES} candidates")
     arcs = np.arange(-n, n + 1) * step
     points, normals = outline.at(s0 + arcs)
     xy = points + depth * normals

@@ -87,11 +87,14 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
     (["--weights=-0.2,0.6,0.6"], "sum to 1"),
     (["--theta-range=-1:-2:5"], "empty or reversed"),
     (["--theta-range=-1:1:0"], "at least 1"),
+    (["--theta-range=-1.8:-1.7:10000000"], "heading count 10000000 is beyond the limit of 10000"),
     (["--target", "110,120,0"], "inside an obstacle"),
     (["--start=110,171,-1.3,0"], "too close to Avoid"),
     (["--start=250,10,0,0"], "outside the map"),
     (["--target", "121,85,0.5"], "exceeds kappa_max"),
     (["--start", "nan,1,1,0"], "NaN"),
+    (["--theta-range", "1e300:1e301:2"], "headings must lie within +-100 rad"),
+    (["--start", "121,85,0,0"], "start and target are the same point"),
     (["--map", "/nonexistent.png"], "not found"),
 ])
 def test_bad_plan_input_one_line_exit_2_and_no_files(cli, tmp_path, extra, words):

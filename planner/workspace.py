@@ -12,7 +12,6 @@ import math
 import numbers
 from collections.abc import Mapping, Set
 from dataclasses import dataclass, fields, replace
-from pathlib import Path
 
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field

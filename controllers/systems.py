@@ -1,5 +1,8 @@
 """Drake wrapper of the control laws: one periodic LeafSystem for any law in controllers.laws."""
 
+from dataclasses import dataclass
+
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from controllers.governor import governed_rate, latency_periods
@@ -12,27 +15,52 @@ LEFT_MAP = "left the map"
 END_MARGIN_MM = 1e-6
 
 
+@dataclass(frozen=True, eq=False)
+class VersionedReference:
+    """A tracking reference and its version number (0 = the pre-operative plan), as passed on an
+    abstract port. Immutable, so Drake's copies of it share the samples instead of copying them."""
+
+    reference: PathReference
+    version: int
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 class PathTrackingController(LeafSystem):
     """Samples the tip pose and the offset every `period_s`, projects the tip onto the path and
     commands an offset rate [mm/s] from `law`, bounded by the governor (controllers.governor)
     so that the offset never leaves its clip. `delay_steps` is the length of the actuation delay
     line (whole periods) the command goes through to the plant.
 
-    Discrete state: (progress s [mm], error integral [mm²], then the last max(L, 1) commands
-    issued [mm/s], newest last), L = latency_periods(delay_steps): the newest is the output, held
-    between samples, and the last L are those still in flight at the next sample. The run ends
-    (the update reports termination) once the progress reaches the path's end, or when the
-    measured tip is outside `bounds_mm` = (width, height), as a real insertion would stop."""
+    Discrete state: (progress s [mm], error integral [mm²], reference version, then the last
+    max(L, 1) commands issued [mm/s], newest last), L = latency_periods(delay_steps): the newest
+    is the output, held between samples, and the last L are those still in flight at the next
+    sample. The run ends (the update reports termination) once the progress reaches the path's
+    end, or when the measured tip is outside `bounds_mm` = (width, height), as a real insertion
+    would stop.
+
+    With `replanning`, the reference comes from the abstract input port "reference" (a
+    VersionedReference); on a new version the progress and the error integral restart at 0 on
+    the new path (which starts at the measured tip with kappa0 = k_offset x offset, so the
+    command does not jump), while the commands in flight are kept: the governor bounds the
+    offset whatever the reference."""
 
     def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float,
-                 bounds_mm: tuple[float, float] = (float("inf"), float("inf")), delay_steps: int = 0):
+                 bounds_mm: tuple[float, float] = (float("inf"), float("inf")), delay_steps: int = 0,
+                 replanning: bool = False):
         super().__init__()
         self.law, self.reference, self.actuator = law, reference, actuator
         self._bounds, self._period = bounds_mm, period_s
         self._latency = latency_periods(delay_steps)
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
-        self._state = self.DeclareDiscreteState(2 + max(self._latency, 1))
+        self._reference = (self.DeclareAbstractInputPort(
+            "reference", AbstractValue.Make(VersionedReference(reference, 0))) if replanning else None)
+        self._state = self.DeclareDiscreteState(3 + max(self._latency, 1))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
                                      prerequisites_of_calc={self.xd_ticket()})
@@ -42,14 +70,21 @@ class PathTrackingController(LeafSystem):
     def _update(self, context, discrete_state):
         x, y, theta = self._pose.Eval(context)
         offset = self._offset.Eval(context)[0]
-        s_prev, integral, *issued = context.get_discrete_state(self._state).get_value()
-        err = self.reference.errors(x, y, theta, s_prev)
+        s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value()
+        reference = self.reference
+        if self._reference is not None:
+            current = self._reference.Eval(context)
+            reference = current.reference
+            if current.version != version:  # a new path from the measured tip: start it afresh
+                s_prev, integral, version = 0.0, 0.0, current.version
+        err = reference.errors(x, y, theta, s_prev)
         memory = LawState(s_prev, integral)
         kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
         rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
         rate = governed_rate(rate, offset, self.in_flight(issued), self._period, self.actuator)
-        discrete_state.get_mutable_vector(self._state).SetFromVector([err.s, memory.integral, *issued[1:], rate])
-        if err.s >= self.reference.length - END_MARGIN_MM:
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            [err.s, memory.integral, version, *issued[1:], rate])
+        if err.s >= reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)

@@ -257,3 +257,14 @@ def _root_real_parts(P):
     if not full.all():
         u[~full, :-1] = _root_real_parts(P[~full, :-1])
     return u
+
+
+def shifted_coeffs(coeffs, s0: float) -> np.ndarray:
+    """Power-basis coefficients of sigma -> kappa(s0 + sigma): the same curvature polynomial seen
+    from progress s0 [mm] (Horner's rule on polynomials; exact up to rounding)."""
+    coeffs = np.asarray(coeffs, float)
+    out = np.array([coeffs[-1]])
+    for c in coeffs[-2::-1]:
+        out = np.append(out, 0.0) * s0 + np.concatenate([[0.0], out])  # out * (s0 + sigma)
+        out[0] += c
+    return out

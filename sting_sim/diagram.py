@@ -43,6 +43,7 @@ class ClosedLoop:
     controller: PathTrackingController
     sensor: PoseSensor | None
     loggers: dict[str, VectorLogSink]
+    replanner: object | None = None  # sting_sim.replanning.Replanner, with on-line replanning
 
 
 def add_probe(builder: DiagramBuilder, params: TipParams) -> ProbeTip:
@@ -51,14 +52,17 @@ def add_probe(builder: DiagramBuilder, params: TipParams) -> ProbeTip:
 
 def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, tip: TipParams,
                       disturbances: Disturbances, period_s: float, duration_s: float,
-                      bounds_mm: tuple[float, float]) -> ClosedLoop:
+                      bounds_mm: tuple[float, float], replanning=None) -> ClosedLoop:
     """The diagram and named handles. Loggers record at the controller period; the controller
-    ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`."""
+    ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`. With
+    `replanning` (a sting_sim.replanning.ReplanSetup whose settings are on), a Replanner feeds
+    the controller its reference from the measured pose, the offset and the progress."""
     builder = DiagramBuilder()
     plant = add_probe(builder, tip)
     steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem(
-        "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps))
+        "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps,
+                                             replanning=replanning is not None))
     sensor = None
     pose_port = plant.GetOutputPort("tip_pose")
     if disturbances.noisy:
@@ -68,6 +72,16 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         builder.Connect(pose_port, sensor.get_input_port(0))
         pose_port = sensor.GetOutputPort("measured_pose")
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
+    replanner = None
+    if replanning is not None:
+        from sting_sim.replanning import Replanner
+
+        replanner = builder.AddNamedSystem("replanner", Replanner(replanning, reference, actuator.k_offset,
+                                                                  actuator.speed, period_s))
+        builder.Connect(pose_port, replanner.GetInputPort("tip_pose"))
+        builder.Connect(plant.GetOutputPort("offset"), replanner.GetInputPort("offset"))
+        builder.Connect(controller.GetOutputPort("progress"), replanner.GetInputPort("progress"))
+        builder.Connect(replanner.GetOutputPort("reference"), controller.GetInputPort("reference"))
     builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
     command = controller.GetOutputPort("offset_rate")
     if steps > 0:
@@ -82,5 +96,5 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
     }
     if sensor is not None:
         loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
-    return ClosedLoop(builder.Build(), plant, controller, sensor, loggers)
+    return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
 

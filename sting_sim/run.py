@@ -36,7 +36,8 @@ class SimLog:
     """Signals at the controller period t_i: true state, applied offset rate, true curvature, and
     the measured pose when noise is on. offset_rate[i] is the rate applied from t_i onward, over
     [t_i, t_{i+1}), so offset[i+1] = offset[i] + offset_rate[i] (t_{i+1} - t_i) within the clip.
-    `reason` says why the run ended."""
+    `reason` says why the run ended; `replans` holds one record per on-line replan (see
+    sting_sim.replanning), empty without replanning."""
 
     t: np.ndarray
     x: np.ndarray
@@ -48,6 +49,7 @@ class SimLog:
     measured: np.ndarray | None
     reason: str
     wall_s: float
+    replans: tuple = ()
 
 
 def actuator_model(probe: ProbeModel, speed: float) -> ActuatorModel:
@@ -87,10 +89,12 @@ def check_run_size(length_mm: float, speed_mm_s: float, period_s: float) -> None
 
 
 def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConfig = RunConfig(),
-             disturbances: Disturbances = Disturbances(), reference: PathReference | None = None) -> SimLog:
+             disturbances: Disturbances = Disturbances(), reference: PathReference | None = None,
+             replanning=None) -> SimLog:
     """Follow `path` from its start pose (plus the registration error) with the configured
     controller, the offset starting at the planned start curvature (InputError if that is beyond
-    what the execution guarantees, see check_start_curvature)."""
+    what the execution guarantees, see check_start_curvature). With `replanning` (a
+    sting_sim.replanning.ReplanSetup whose settings are on), the path is replanned on line."""
     check_start_curvature(path, probe)
     speed = config.speed or probe.speed_mm_s
     check_run_size(path.length, speed, config.period_s)
@@ -98,7 +102,8 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     duration = TIME_MARGIN * path.length / speed
     law = make_law(config.controller, config.omega)
     loop = build_closed_loop(reference, law, actuator_model(probe, speed), tip_params(probe, speed, disturbances),
-                             disturbances, config.period_s, duration, (grid.width_mm, grid.height_mm))
+                             disturbances, config.period_s, duration, (grid.width_mm, grid.height_mm),
+                             replanning if replanning is not None and replanning.settings.on else None)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     x0, y0, th0 = path.start
@@ -127,11 +132,15 @@ def _collect(loop, root, reason, wall) -> SimLog:
         return loop.loggers[name].FindLog(root)
 
     state = log("state")
+    replans = ()
+    if loop.replanner is not None:
+        replans = loop.replanner.final_state(loop.replanner.GetMyContextFromRoot(root)).records
     measured = log("measured_pose").data().T.copy() if "measured_pose" in loop.loggers else None
     data = state.data()
     return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
                   offset=data[3].copy(), offset_rate=_outgoing_rates(loop, root),
-                  kappa=log("curvature").data()[0].copy(), measured=measured, reason=reason, wall_s=wall)
+                  kappa=log("curvature").data()[0].copy(), measured=measured, reason=reason, wall_s=wall,
+                  replans=replans)
 
 
 def _outgoing_rates(loop, root) -> np.ndarray:

@@ -1,0 +1,204 @@
+"""On-line replanning during insertion (plain code, no Drake): the moving target, its noisy
+intra-operative observations, when to replan and how. World frame of `planner.frame` (mm, rad,
+1/mm); insertion depth d [mm] is the length of probe inserted so far (speed x time).
+
+How a replan is made (`replan`): from the tip's estimated state (x, y, theta from the tracker,
+kappa = k_offset x offset from the encoder) to the latest target estimate. The remainder of the
+current path from its progress s0 (kappa(s0 + sigma), length S - s0) is re-aimed at a fan of
+arrival headings around the current arrival heading by minimum-norm Newton steps
+(planner.batch_optimize.polish_batch) from the tip's posture, evaluated exactly
+(planner.fan.evaluate_batch) and selected by eq. 10 (planner.fan.select); if none of those is
+feasible, the full planner (planner.fan.plan_fans: cubics, then the obstacle and bound
+optimisation) plans the query from the tip over the same fan of headings. On the bundled
+plans, which use the whole tracking-margin bound, re-aiming alone seldom stays within
+kappa_max: the full planner then does most replans. The new path
+starts at the tip's state, so curvature is continuous at the switch.
+
+Clearance rule: the tip may already be closer than D_c to Avoid (its tracking error), and every
+path from there would count as colliding. Candidates must keep
+    D_replan = max(probe radius, min(D_c, clearance of the tip - CLEARANCE_MARGIN_MM)),
+i.e. D_c wherever the tip has it, never less than the probe radius. Curvature rule: the plan's
+kappa_max, unless the tip's own nominal curvature is already beyond it (tissue softer than
+nominal makes the controller bend further); then |kappa0|, never beyond the governor's
+kappa_max / (1 + u).
+"""
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from planner.batch_optimize import polish_batch
+from planner.cspace import ClearanceField
+from planner.curvature_path import CurvaturePath, shifted_coeffs
+from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans, select
+from planner.riskmap import RiskMap
+
+CLEARANCE_MARGIN_MM = 0.25
+MIN_REMAINING_MM = 5.0  # a path shorter than this cannot turn: no replan in the last mm
+
+
+@dataclass(frozen=True)
+class TargetMotion:
+    """Brain shift that grows linearly with insertion depth: the target is at `planned` [mm] at
+    entry and at planned + `shift` [mm] once `length_mm` (the planned length) is inserted, and
+    stays there. Other motions (a step at dura opening, ...) need only `position(depth_mm)`."""
+
+    planned: tuple[float, float]
+    shift: tuple[float, float]
+    length_mm: float
+
+    def position(self, depth_mm: float) -> np.ndarray:
+        """True target (x, y) [mm] at insertion depth `depth_mm`."""
+        f = min(max(depth_mm / self.length_mm, 0.0), 1.0) if self.length_mm > 0 else 1.0
+        return np.asarray(self.planned, float) + f * np.asarray(self.shift, float)
+
+    @property
+    def final(self) -> np.ndarray:
+        """Where the target is when the tip arrives: planned + shift."""
+        return self.position(self.length_mm)
+
+
+@dataclass(frozen=True)
+class TargetImaging:
+    """Intra-operative imaging (ultrasound-like): the target observed every `every_mm` of
+    insertion (at depths 0, every, 2 every, ...) with isotropic Gaussian noise `sigma_mm` per
+    axis; observation k's noise is drawn from SeedSequence([seed, 0x5151, k]) (reproducible)."""
+
+    every_mm: float = 5.0
+    sigma_mm: float = 0.3
+    seed: int = 0
+
+    def observe(self, k: int, motion: TargetMotion) -> tuple[float, np.ndarray]:
+        """(depth [mm], noisy target (x, y) [mm]) of observation k."""
+        depth = k * self.every_mm
+        noise = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5151, k])).standard_normal(2)
+        return depth, motion.position(depth) + self.sigma_mm * noise
+
+
+MIN_FIT_OBSERVATIONS = 3
+
+
+def predict_target(observations, arrival_depth_mm: float) -> np.ndarray:
+    """The target estimate (x, y) [mm] at the depth the tip will arrive at: a least-squares line
+    in depth through the observations (depth, x, y) [mm], evaluated at `arrival_depth_mm` (brain
+    shift that develops during insertion keeps moving after the last image); the latest
+    observation while there are fewer than MIN_FIT_OBSERVATIONS, or when they span no depth."""
+    obs = np.asarray(observations, float).reshape(-1, 3)
+    if len(obs) < MIN_FIT_OBSERVATIONS or np.ptp(obs[:, 0]) <= 0:
+        return obs[-1, 1:].copy()
+    A = np.column_stack([np.ones(len(obs)), obs[:, 0]])
+    fit, *_ = np.linalg.lstsq(A, obs[:, 1:], rcond=None)
+    return fit[0] + fit[1] * arrival_depth_mm
+
+
+@dataclass(frozen=True)
+class ReplanSettings:
+    """When and how to replan. `every_mm` 0 turns replanning off (the pre-operative plan);
+    `budget_mm` is the end-error budget (probe.control_error_mm) that triggers a replan at once;
+    `headings`, `half_width_rad`: the fan of arrival headings around the current one."""
+
+    every_mm: float = 0.0
+    budget_mm: float = 2.0
+    headings: int = 11
+    half_width_rad: float = 0.3
+
+    @property
+    def on(self) -> bool:
+        return self.every_mm > 0
+
+    @property
+    def min_remaining_mm(self) -> float:
+        """No replan once less than this [mm] of the current path remains."""
+        return max(MIN_REMAINING_MM, self.every_mm)
+
+
+def replan_reason(settings: ReplanSettings, inserted_mm: float, next_due_mm: float, remaining_mm: float,
+                  predicted_error_mm: float, new_estimate: bool) -> str | None:
+    """Why to replan now, or None: every `every_mm` of insertion (`next_due_mm` reached), and at
+    once when a new target estimate puts the current path's end more than the budget from it;
+    never with less than settings.min_remaining_mm [mm] of the path left (it could not turn)."""
+    if not settings.on or remaining_mm < settings.min_remaining_mm:
+        return None
+    if inserted_mm >= next_due_mm - 1e-9:
+        return "scheduled"
+    if new_estimate and predicted_error_mm > settings.budget_mm:
+        return "predicted end error"
+    return None
+
+
+@dataclass(frozen=True)
+class ReplanWorld:
+    """What stays fixed during a run: the pre-operative query (bounds, weights, method, arrival
+    curvature, its fan for the full planner), the map and clearance field, the probe radius [mm]
+    and the most curvature execution can guarantee, kappa_max / (1 + u) [1/mm]."""
+
+    query: PlanQuery
+    riskmap: RiskMap
+    field: ClearanceField
+    probe_radius_mm: float
+    kappa_guaranteed: float
+
+
+@dataclass(frozen=True)
+class ReplanOutcome:
+    """A replan's result: status 'replanned' or 'kept: <why>', the new path (None when kept) and
+    its arrival heading, the stage that produced it ('re-aimed' or 'full planner'), the
+    clearance [mm] the candidates had to keep and the wall time [s]."""
+
+    status: str
+    path: CurvaturePath | None
+    theta_T: float | None
+    stage: str | None
+    clearance_mm: float
+    plan_time_s: float
+
+
+def relaxed_clearance(world: ReplanWorld, tip_xy) -> float:
+    """D_replan = max(probe radius, min(D_c, clearance of the tip - margin)) [mm]: see the module."""
+    tip_clearance = float(world.field.distance_at(float(tip_xy[0]), float(tip_xy[1])))
+    return max(world.probe_radius_mm, min(world.field.clearance_mm, tip_clearance - CLEARANCE_MARGIN_MM))
+
+
+def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current: CurvaturePath, s0: float,
+           theta_T: float) -> ReplanOutcome:
+    """Plan from the tip state `tip` = (x, y, theta, kappa) to `target_xy` [mm], warm-started from
+    `current` beyond progress `s0` [mm] (see the module docstring)."""
+    t0 = time.perf_counter()
+    tip = tuple(float(v) for v in tip)
+    clearance = relaxed_clearance(world, tip[:2])
+    kappa_max = min(max(world.query.kappa_max, abs(tip[3]) * (1 + 1e-12)), world.kappa_guaranteed)
+    query = replace(world.query, start=tip, target=(float(target_xy[0]), float(target_xy[1]), world.query.target[2]),
+                    clearance_mm=clearance, kappa_max=kappa_max)
+    field_ = replace(world.field, clearance_mm=clearance)
+    thetas = theta_T + np.linspace(-settings.half_width_rad, settings.half_width_rad, settings.headings)
+    chosen, stage, why = _reaimed(query, thetas, current, s0, world.riskmap, field_), "re-aimed", ""
+    if chosen is None:
+        result = plan_fans([replace(query, thetas=tuple(float(t) for t in thetas))], world.riskmap, field_)[0]
+        chosen, stage, why = result.selected_candidate, "full planner", result.failure_summary()
+    elapsed = time.perf_counter() - t0
+    if chosen is None:
+        return ReplanOutcome(f"kept: {why} from the tip to the target estimate", None, None, None, clearance, elapsed)
+    return ReplanOutcome("replanned", chosen.path, chosen.theta_T, stage, clearance, elapsed)
+
+
+def _reaimed(query: PlanQuery, thetas, current: CurvaturePath, s0: float, riskmap, field_):
+    """The eq. 10 choice among the current path's remainder re-aimed at each (target, heading),
+    or None when none of them is feasible."""
+    n = len(thetas)
+    coeffs = shifted_coeffs(current.coeffs, s0)
+    coeffs[0] = query.start[3]
+    length = max(current.length - s0, 1.0)
+    starts = np.tile(np.array(query.start, float), (n, 1))
+    goals = np.column_stack([np.full(n, query.target[0]), np.full(n, query.target[1]), thetas,
+                             np.full(n, query.target[2])])
+    coeffs, lengths, ok = polish_batch(starts, goals, np.tile(coeffs, (n, 1)), np.full(n, length))
+    rows = [i for i in range(n) if ok[i] and math.isfinite(lengths[i])]
+    if not rows:
+        return None
+    paths = [CurvaturePath(tuple(query.start[:3]), coeffs[i], float(lengths[i])) for i in rows]
+    candidates = [_make_candidate(float(thetas[i]), query.target[2], p, "re-aimed", *verdict)
+                  for i, p, verdict in zip(rows, paths, evaluate_batch(paths, riskmap, field_, query))]
+    candidates, best = select(candidates, query.weights)
+    return None if best is None else candidates[best]

@@ -1,0 +1,163 @@
+"""On-line replanning in the closed loop: the `Replanner` LeafSystem around planner.replan.
+
+Every controller period it advances the insertion depth d = v t [mm], takes the intra-operative
+target observations that are due (planner.replan.TargetImaging, observing the moving target
+planner.replan.TargetMotion) and predicts where the target will be when the tip arrives
+(planner.replan.predict_target), asks planner.replan.replan_reason whether to replan, and if so
+plans from the tracked tip (measured pose, kappa = k_offset x encoder offset) with
+planner.replan.replan. Its abstract state holds the current path, its reference and version
+number, the latest target estimate, the next scheduled depth and the records of every replan;
+the "reference" output feeds the tracking controller (controllers.systems), which restarts its
+progress on a new version.
+
+Timing: the replanner's unrestricted update at t_k runs before the controller's discrete update
+at t_k (Drake applies unrestricted updates first), and both read the same pose sample, so a new
+path starts exactly at the pose the controller then projects onto it.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from controllers.reference import PathReference
+from controllers.systems import VersionedReference
+from planner.curvature_path import CurvaturePath
+from planner.fan import PlanQuery
+from planner.replan import (ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
+                            replan_reason)
+
+
+@dataclass(frozen=True)
+class ReplanSetup:
+    """Everything a run with on-line replanning needs: when and how (settings), the fixed
+    planning world, the target's motion and its imaging; `theta_T` [rad] is the pre-operative
+    plan's arrival heading."""
+
+    settings: ReplanSettings
+    world: ReplanWorld
+    motion: TargetMotion
+    imaging: TargetImaging
+    theta_T: float
+
+
+@dataclass(frozen=True, eq=False)
+class ReplannerState:
+    """The Replanner's abstract state (immutable: an update makes a new one)."""
+
+    current: VersionedReference
+    theta_T: float
+    estimate: tuple[float, float]  # where the target will be when the tip arrives
+    observations: tuple  # (depth, x, y) [mm] of every observation so far
+    next_observation: int  # index of the next imaging observation
+    next_due_mm: float  # insertion depth of the next scheduled replan
+    records: tuple  # one dict per replan (sim.json "replans")
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+    @property
+    def path(self) -> CurvaturePath:
+        return self.current.reference.path
+
+
+class Replanner(LeafSystem):
+    """Inputs: tip_pose (measured x, y, theta), offset [mm], progress [mm] on the current path
+    (the controller's). Output: reference (a VersionedReference). Periodic at `period_s`."""
+
+    def __init__(self, setup: ReplanSetup, reference: PathReference, k_offset: float, speed_mm_s: float,
+                 period_s: float):
+        super().__init__()
+        self.setup, self._k_offset, self._speed = setup, k_offset, speed_mm_s
+        self._pose = self.DeclareVectorInputPort("tip_pose", 3)
+        self._offset = self.DeclareVectorInputPort("offset", 1)
+        self._progress = self.DeclareVectorInputPort("progress", 1)
+        first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
+                               0, setup.settings.every_mm, ())
+        self._state = self.DeclareAbstractState(AbstractValue.Make(first))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareAbstractOutputPort("reference", lambda: AbstractValue.Make(first.current), self._calc_reference,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+
+    def _update(self, context, state):
+        old = context.get_abstract_state(int(self._state)).get_value()
+        new = self.step(old, context.get_time(), self._pose.Eval(context), self._offset.Eval(context)[0],
+                        self._progress.Eval(context)[0])
+        if new is not old:
+            state.get_mutable_abstract_state(int(self._state)).set_value(new)
+
+    def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float) -> ReplannerState:
+        """The state after the sample at time t [s]: observations taken, and a replan if due."""
+        setup = self.setup
+        depth = self._speed * t
+        k, observations = st.next_observation, st.observations
+        while k * setup.imaging.every_mm <= depth + 1e-9:
+            d, xy = setup.imaging.observe(k, setup.motion)
+            observations += ((float(d), float(xy[0]), float(xy[1])),)
+            k += 1
+        new_estimate = k != st.next_observation
+        path = st.path
+        estimate = st.estimate
+        if new_estimate:
+            estimate = tuple(float(v) for v in predict_target(observations, depth + path.length - progress))
+        predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate)))) if new_estimate else 0.0
+        reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
+        if reason is None:
+            return st if not new_estimate else replace(st, estimate=estimate, observations=observations,
+                                                       next_observation=k)
+        tip = (float(pose[0]), float(pose[1]), float(pose[2]), self._k_offset * float(offset))
+        outcome = replan(setup.world, setup.settings, tip, estimate, path, float(progress), st.theta_T)
+        every = setup.settings.every_mm
+        next_due = (np.floor(depth / every + 1e-9) + 1) * every
+        record = {"t": float(t), "inserted_mm": depth, "reason": reason, "tip": list(tip),
+                  "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
+                  "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
+                  "predicted_end_error_mm": float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))}
+        current, theta_T = st.current, st.theta_T
+        if outcome.path is not None:
+            current = VersionedReference(PathReference(outcome.path), current.version + 1)
+            theta_T = outcome.theta_T
+            record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
+                          theta_T=float(theta_T), version=current.version)
+        return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,))
+
+    def _calc_reference(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._state)).get_value().current)
+
+    def final_state(self, context) -> ReplannerState:
+        """The state in this system's context (after a run: every replan's record)."""
+        return context.get_abstract_state(int(self._state)).get_value()
+
+
+def query_from_plan(record: dict, path_theta_T: float, max_order: int = 7) -> PlanQuery:
+    """The pre-operative query of a checked plan.json record (sting-plan/1): bounds, weights,
+    method and the fan of arrival headings of its candidates (for the full planner)."""
+    c = record["constraints"]
+    thetas = tuple(sorted({float(cand["theta_T"]) for cand in record["candidates"]})) or (path_theta_T,)
+    orders = [cand.get("order") for cand in record["candidates"] if isinstance(cand.get("order"), int)]
+    w = record.get("weights") or {}
+    weights = tuple(float(w.get(k, 1 / 3)) for k in ("alpha", "beta", "gamma"))
+    s, t = record["start"], record["target"]
+    return PlanQuery(start=(s["x"], s["y"], s["theta"], s["kappa"]), target=(t["x"], t["y"], t["kappa"]),
+                     thetas=thetas, kappa_max=float(c["kappa_max"]), dkappa_max=float(c["dkappa_max"]),
+                     clearance_mm=float(c["clearance_mm"]), weights=weights, method=record.get("method", "sting"),
+                     max_order=max(orders + [max_order]) if orders else max_order,
+                     optimizer=record.get("optimizer", "batched"))
+
+
+def make_setup(query: PlanQuery, riskmap, field_, probe, path: CurvaturePath, theta_T: float, shift_mm,
+               every_mm: float, observe_every_mm: float = 5.0, sigma_mm: float = 0.3, seed: int = 0) -> ReplanSetup:
+    """The setup of one run: the target at query.target moves by `shift_mm` (dx, dy) linearly over
+    the planned length of `path`; observed every `observe_every_mm` with noise `sigma_mm`; the
+    replanning budget is the probe's control error and the curvature cap the governor's."""
+    from sting_sim.run import actuator_model
+
+    world = ReplanWorld(query, riskmap, field_, probe.outer_diameter_mm / 2,
+                        actuator_model(probe, probe.speed_mm_s).kappa_command_max)
+    motion = TargetMotion(tuple(map(float, query.target[:2])), tuple(map(float, shift_mm)), float(path.length))
+    return ReplanSetup(ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm), world, motion,
+                       TargetImaging(observe_every_mm, sigma_mm, seed), theta_T)

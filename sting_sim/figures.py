@@ -176,9 +176,14 @@ def weights_figure(results, riskmap, field_, path) -> None:
 
 def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     """tracking.png: lateral error, curvature against +-kappa_max, and offset rate against its
-    limit, along the insertion depth v t [mm]."""
+    limit, along the insertion depth v t [mm]. With on-line replanning, errors and the planned
+    curvature are those of the path followed at each sample, and the replans are dashed verticals
+    (grey where the path was kept)."""
+    from sting_sim.scoring import lateral_errors, reference_segments
+
     depth = log.t * speed
-    lateral = reference.lateral_errors(log.x, log.y)
+    segments = reference_segments(reference, log.replans)
+    lateral = lateral_errors(log, segments)
     fig, (ax_e, ax_k, ax_r) = new_figure(3, 1, (9, 8.5), sharex=True)
     ax_e.plot(depth, lateral, color="#1f77b4")
     ax_e.axhline(probe.control_error_mm, color="#d62728", ls="--", lw=1, label="control-error budget")
@@ -187,7 +192,12 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     ax_e.legend(loc="upper left", fontsize=8)
     ax_e.set_title(title or "closed-loop tracking")
     kmax = probe.kappa_max_per_mm
-    planned = reference.path.kappa(np.clip(depth, 0, reference.length))
+    planned = np.empty(len(depth))
+    bounds = [t for t, _ in segments[1:]] + [np.inf]
+    for (t0, ref), t1 in zip(segments, bounds):  # progress on each path ~ depth since its start
+        mine = (log.t >= t0 - 1e-12) & (log.t < t1 - 1e-12)
+        d0 = depth[mine][0] if mine.any() else 0.0
+        planned[mine] = ref.path.kappa(np.clip(depth[mine] - d0, 0, ref.length))
     ax_k.plot(depth, planned, color="0.5", lw=1.2, ls=":", label="planned kappa(s)")
     ax_k.plot(depth, log.kappa, color="#2ca02c", lw=1.2, label="executed (true) kappa")
     ax_k.axhline(kmax, color="k", ls="--", lw=1, label="±kappa_max")
@@ -203,6 +213,11 @@ def tracking_figure(log, reference, probe, speed, path, title="") -> None:
     ax_r.legend(loc="lower left", fontsize=8)
     for ax in (ax_e, ax_k, ax_r):
         ax.grid(alpha=0.3)
+        for r in log.replans:
+            ax.axvline(r["inserted_mm"], color="#ff7f0e" if r["status"] == "replanned" else "0.6", ls="--", lw=0.8)
+    if log.replans:
+        ax_e.plot([], [], color="#ff7f0e", ls="--", lw=0.8, label="replan")
+        ax_e.legend(loc="upper left", fontsize=8)
     save_figure(fig, path)
 
 

@@ -18,6 +18,30 @@ def outside_design_range(gain_error: float, kappa_disturbance: float, probe: Pro
     return abs(gain_error) > probe.gain_uncertainty or kappa_disturbance != 0
 
 
+def reference_segments(reference: PathReference, replans=()) -> list[tuple[float, PathReference]]:
+    """(t_start [s], reference) of every path followed: the plan from t = 0, then each replanned
+    path (sim.json "replans" records with status "replanned") from its replan time on."""
+    from planner.curvature_path import CurvaturePath
+
+    out = [(float("-inf"), reference)]
+    for r in replans:
+        if r["status"] == "replanned":
+            path = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"], float), float(r["length"]))
+            out.append((r["t"], PathReference(path)))
+    return out
+
+
+def lateral_errors(log: SimLog, segments) -> np.ndarray:
+    """Distance [mm] of each logged tip position to the path being followed at that sample."""
+    out = np.empty(len(log.t))
+    starts = [t for t, _ in segments] + [float("inf")]
+    for (t0, ref), t1 in zip(segments, starts[1:]):
+        mine = (log.t >= t0 - 1e-12) & (log.t < t1 - 1e-12)
+        if mine.any():
+            out[mine] = ref.lateral_errors(log.x[mine], log.y[mine])
+    return out
+
+
 def closest_approach(log: SimLog, target_xy) -> tuple[float, int, float]:
     """Smallest distance [mm] from the logged tip path (linear between samples) to the target,
     with the sample index before it and the fraction along that segment."""
@@ -36,8 +60,10 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
           target, target_theta: float, speed: float) -> dict:
     """The metrics of sim.json. Lateral error is to the planned path; min clearance uses the
     planner's definition (distance to Avoid pixel centres); max |dkappa/ds| = max |dkappa/dt| / v;
-    bound_violations counts samples with |kappa| > kappa_max or |offset rate| > its limit."""
-    lateral = reference.lateral_errors(log.x, log.y)
+    bound_violations counts samples with |kappa| > kappa_max or |offset rate| > its limit. With
+    on-line replanning (log.replans), lateral error is to the path followed at each sample, and
+    `target` should be the true (moved) target and `target_theta` the last path's arrival heading."""
+    lateral = lateral_errors(log, reference_segments(reference, log.replans))
     final_err, k, frac = closest_approach(log, target[:2])
     theta_end = log.theta[k] + frac * (log.theta[min(k + 1, len(log.theta) - 1)] - log.theta[k])
     clearance = float(field_.distance_at(log.x, log.y).min())
@@ -61,4 +87,7 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
         "reached_target": reached,
         "end_reason": log.reason,
         "passed": bool(passed),
+        "replans": sum(r["status"] == "replanned" for r in log.replans),
+        "replans_kept": sum(r["status"] != "replanned" for r in log.replans),
+        "max_replan_time_s": max((r["plan_time_s"] for r in log.replans), default=0.0),
     }

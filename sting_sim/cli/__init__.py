@@ -147,6 +147,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     _add_disturbance_options(p)
+    p.add_argument("--target-shift", metavar="DX,DY",
+                   help="brain shift [mm]: the target moves from its planned position by DX,DY, linearly with "
+                        "insertion depth (all of it at the planned length); scored against the moved target")
+    p.add_argument("--replan-every", type=float, default=0.0, metavar="MM",
+                   help="replan on line every MM of insertion, and at once when the predicted end error exceeds "
+                        "the control-error budget (default 0: the pre-operative plan)")
+    p.add_argument("--observe-every", type=float, default=5.0, metavar="MM",
+                   help="intra-operative imaging of the target every MM of insertion (default 5)")
+    p.add_argument("--target-sigma", type=float, default=0.3, metavar="MM",
+                   help="imaging noise std per axis [mm] (default 0.3, ultrasound-like)")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",

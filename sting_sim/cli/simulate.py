@@ -19,7 +19,7 @@ from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, M
 from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
-from sting_sim.cli.args import check_seed
+from sting_sim.cli.args import check_seed, parse_floats
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
@@ -55,6 +55,48 @@ def disturbances_from_args(args) -> Disturbances:
     return Disturbances(seed=args.seed, **values)
 
 
+@dataclass(frozen=True)
+class ReplanOptions:
+    """On-line replanning from the command line: the brain shift (dx, dy) [mm] the target moves
+    by during insertion, replan every `every_mm` (0: the pre-operative plan), target imaging every
+    `observe_every_mm` with noise `sigma_mm` per axis."""
+
+    shift_mm: tuple[float, float] = (0.0, 0.0)
+    every_mm: float = 0.0
+    observe_every_mm: float = 5.0
+    sigma_mm: float = 0.3
+
+
+def replan_options_from_args(args) -> ReplanOptions:
+    """Validated replanning options: finite, >= 0 distances and sigma, imaging every > 0 mm."""
+    shift = (0.0, 0.0) if args.target_shift is None else parse_floats(args.target_shift, 2, "--target-shift")
+    values = {"--replan-every": args.replan_every, "--observe-every": args.observe_every,
+              "--target-sigma": args.target_sigma}
+    for name, v in values.items():
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
+    if args.observe_every <= 0:
+        raise InputError(f"--observe-every must be > 0 mm, got {args.observe_every}")
+    check_at_most("--target-sigma", args.target_sigma, MAX_NOISE_MM, "mm")
+    return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma)
+
+
+def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceField, shift) -> None:
+    """InputError unless the moved target (planned + shift) is on the map and at least D_c
+    from Avoid, as the planner requires of any target."""
+    x, y = plan.target[0] + shift[0], plan.target[1] + shift[1]
+    grid = riskmap.grid
+    if not grid.contains(x, y):
+        raise InputError(f"--target-shift moves the target to ({x:g}, {y:g}) mm, outside the map "
+                         f"(0..{grid.width_mm:g} x 0..{grid.height_mm:g} mm)")
+    clearance = float(field_.distance_at(x, y))
+    if clearance < field_.clearance_mm:
+        row, col = grid.pixel_index(x, y)
+        where = "inside Avoid" if riskmap.avoid[row, col] else "too close to Avoid"
+        raise InputError(f"--target-shift moves the target to ({x:g}, {y:g}) mm, {where}: clearance "
+                         f"{clearance:.2f} mm < required {field_.clearance_mm:g} mm")
+
+
 def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
     speed = probe.speed_mm_s if args.speed is None else args.speed
     if not (math.isfinite(speed) and speed > 0):
@@ -79,7 +121,7 @@ def load_plan_and_map(plan_path):
 
 
 def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: ProbeModel,
-               config: RunConfig, dist: Disturbances) -> dict:
+               config: RunConfig, dist: Disturbances, replanning: ReplanOptions = ReplanOptions()) -> dict:
     law = make_law(config.controller, config.omega)
     entry = {"t": log.t, "x": log.x, "y": log.y, "theta": log.theta, "offset": log.offset,
              "offset_rate": log.offset_rate, "kappa": log.kappa}
@@ -97,8 +139,12 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
             "gain_uncertainty": probe.gain_uncertainty, "controller": law.name, "gains": law.gains(),
             "period_s": config.period_s, "disturbances": asdict(dist), "seed": dist.seed,
             "outside_design_range": outside_design_range(dist.gain_error, dist.kappa_disturbance, probe),
-            "probe": probe.name, "wall_time_s": log.wall_s,
+            "probe": probe.name, "wall_time_s": log.wall_s, "replanning": asdict(replanning),
         },
+        "target": {"planned": list(plan.target),
+                   "true": [plan.target[0] + replanning.shift_mm[0], plan.target[1] + replanning.shift_mm[1]],
+                   "motion": "linear in insertion depth: planned at entry, planned + shift at the planned length"},
+        "replans": list(log.replans),
     }
     if log.measured is not None:
         record["log"]["measured"] = {k: log.measured[:, i].tolist() for i, k in enumerate(("x", "y", "theta"))}
@@ -134,20 +180,31 @@ class SimRun:
     probe: ProbeModel
     config: RunConfig
     dist: Disturbances
+    replanning: ReplanOptions = ReplanOptions()
 
 
-def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances) -> SimRun:
-    """Check the plan and its map, simulate the selected path and score the run (writes nothing)."""
+def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances,
+             replanning: ReplanOptions = ReplanOptions()) -> SimRun:
+    """Check the plan and its map (and that the moved target is reachable ground), simulate the
+    selected path, replanning on line if asked, and score the run against the true target at
+    arrival, planned + shift (writes nothing)."""
+    from sting_sim.replanning import make_setup, query_from_plan
+
     plan, riskmap = load_plan_and_map(plan_path)
     warn_if_untrackable(plan, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
+    check_shifted_target(plan, riskmap, field_, replanning.shift_mm)
     reference = PathReference(plan.path)
+    setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
+                       replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
+                       dist.seed)
     with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
-        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference)
+        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
     if stop.is_set():
         raise KeyboardInterrupt
-    metrics = score(log, reference, field_, probe, plan.target, plan.theta_T, config.speed)
-    return SimRun(plan, riskmap, field_, reference, log, metrics, probe, config, dist)
+    theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), plan.theta_T)
+    metrics = score(log, reference, field_, probe, setup.motion.final, theta_T, config.speed)
+    return SimRun(plan, riskmap, field_, reference, log, metrics, probe, config, dist, replanning)
 
 
 def write_sim(run: SimRun, folder: Path, plan_name) -> None:
@@ -161,7 +218,7 @@ def write_sim(run: SimRun, folder: Path, plan_name) -> None:
     write_recording(folder / "recording.html", run.riskmap, run.field_, _candidate_lines(run.plan),
                     run.plan.sampled_xy, log, run.probe.outer_diameter_mm, _window(run.plan, log))
     atomic_write_json(folder / "sim.json", sim_record(plan_name, run.plan, log, run.metrics, run.probe, config,
-                                                      run.dist))
+                                                      run.dist, run.replanning))
 
 
 def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
@@ -173,6 +230,9 @@ def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
           f"min clearance {m['min_clearance_mm']:.2f} mm")
     print(f"  max |kappa| {m['max_abs_kappa']:.5f} /mm, max |dkappa/ds| {m['max_abs_dkappa_ds']:.5f} /mm^2, "
           f"bound violations {m['bound_violations']}")
+    if m["replans"] or m["replans_kept"]:
+        print(f"  replanned {m['replans']} times ({m['replans_kept']} kept the path), "
+              f"longest replan {m['max_replan_time_s'] * 1e3:.1f} ms")
     for name in ("sim.json", "tracking.png", "recording.html"):
         print(f"wrote {out / name}")
 
@@ -198,7 +258,8 @@ def run_simulate(args) -> int:
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
-    run = run_plan(Path(args.plan), probe, config, dist)
+    replanning = replan_options_from_args(args)
+    run = run_plan(Path(args.plan), probe, config, dist, replanning)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
     print_metrics(run.metrics, out, probe)

@@ -51,7 +51,7 @@ def make_task(run: int, seed: int, planned: dict, u: float) -> mc.Task:
                 noise_deg=float(rng.uniform(0, 4)), delay_s=float(rng.uniform(0, 0.5)))
     path = chosen.path
     return mc.Task(run, controller, d, mc.Spreads(), str(scenario.path), tuple(path.start),
-                   tuple(float(v) for v in path.coeffs), path.length, chosen.theta_T, replan=False,
+                   tuple(float(v) for v in path.coeffs), path.length, chosen.theta_T, oracle_preop=False,
                    omega=float(rng.uniform(0.01, 0.3)), speed=float(rng.uniform(0.5, 3.0)))
 
 

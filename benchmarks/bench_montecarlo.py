@@ -29,7 +29,7 @@ def main():
                          controller=["chained"], **{name: None for name in mc.SPREAD_NAMES})
     t0 = time.perf_counter()
     ws, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)
-    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, 0, controllers, replan=False)
+    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, 0, controllers)
     t_plan = time.perf_counter() - t0
     t2, rows2 = timed(tasks, 2)
     summary = mc.summarise(rows2, controllers)["chained"]

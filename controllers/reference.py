@@ -57,6 +57,12 @@ class PathReference:
                     best_d2, best_s = dd, self.s[j] + t * (self.s[j + 1] - self.s[j])
         return float(best_s)
 
+    def point(self, s: float) -> tuple[float, float]:
+        """(x, y) [mm] of the path at progress s: the nearest sample and a first-order step."""
+        i = min(int(round(s / (self.s[1] - self.s[0]))), len(self.s) - 1)
+        th = self.path.theta(s)
+        return float(self.x[i] + np.cos(th) * (s - self.s[i])), float(self.y[i] + np.sin(th) * (s - self.s[i]))
+
     def errors(self, x: float, y: float, theta: float, s_hint: float) -> FrenetError:
         """Frenet errors of the tip pose (x, y, theta) at its projected progress."""
         s = self.project(x, y, s_hint)

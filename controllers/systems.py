@@ -47,15 +47,18 @@ class PathTrackingController(LeafSystem):
     VersionedReference); on a new version the progress and the error integral restart at 0 on
     the new path (which starts at the measured tip with kappa0 = k_offset x offset, so the
     command does not jump), while the commands in flight are kept: the governor bounds the
-    offset whatever the reference."""
+    offset whatever the reference. With `keep_integral` (paths that branch off the current one at
+    its reference state, planner.replan.ReplanSettings.start_from = "reference") the integral is
+    kept: it holds the tissue's gain compensation, and the errors carry over unchanged."""
 
     def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float,
                  bounds_mm: tuple[float, float] = (float("inf"), float("inf")), delay_steps: int = 0,
-                 replanning: bool = False):
+                 replanning: bool = False, keep_integral: bool = False):
         super().__init__()
         self.law, self.reference, self.actuator = law, reference, actuator
         self._bounds, self._period = bounds_mm, period_s
         self._latency = latency_periods(delay_steps)
+        self._keep_integral = keep_integral
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._reference = (self.DeclareAbstractInputPort(
@@ -76,7 +79,8 @@ class PathTrackingController(LeafSystem):
             current = self._reference.Eval(context)
             reference = current.reference
             if current.version != version:  # a new path from the measured tip: start it afresh
-                s_prev, integral, version = 0.0, 0.0, current.version
+                s_prev, version = 0.0, current.version
+                integral = integral if self._keep_integral else 0.0
         err = reference.errors(x, y, theta, s_prev)
         memory = LawState(s_prev, integral)
         kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)

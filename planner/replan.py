@@ -36,7 +36,8 @@ from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans, s
 from planner.riskmap import RiskMap
 
 CLEARANCE_MARGIN_MM = 0.25
-MIN_REMAINING_MM = 5.0  # a path shorter than this cannot turn: no replan in the last mm
+MIN_REMAINING_MM = 5.0
+RETRY_FULL_MM = 0.5  # after the full planner failed, it is tried again once the estimate moved this far  # a path shorter than this cannot turn: no replan in the last mm
 
 
 @dataclass(frozen=True)
@@ -77,20 +78,42 @@ class TargetImaging:
         return depth, motion.position(depth) + self.sigma_mm * noise
 
 
-MIN_FIT_OBSERVATIONS = 3
+PRIOR_SHIFT_MM = 2.0  # prior std of the full brain shift per axis (the regulariser of predict_target)
 
 
-def predict_target(observations, arrival_depth_mm: float) -> np.ndarray:
-    """The target estimate (x, y) [mm] at the depth the tip will arrive at: a least-squares line
-    in depth through the observations (depth, x, y) [mm], evaluated at `arrival_depth_mm` (brain
-    shift that develops during insertion keeps moving after the last image); the latest
-    observation while there are fewer than MIN_FIT_OBSERVATIONS, or when they span no depth."""
+def predict_target(observations, arrival_depth_mm: float, planned_xy, length_mm: float,
+                   prior_shift_mm: float = PRIOR_SHIFT_MM, sigma_mm: float = 0.3) -> np.ndarray:
+    """The target estimate (x, y) [mm] where the tip will arrive, at depth `arrival_depth_mm`,
+    from the observations (depth, x, y) [mm]: the model is TargetMotion's, planned + b d, with a
+    rate b per axis fitted by least squares with a zero-mean Gaussian prior of std
+    prior_shift_mm / length_mm (the full shift's prior std over the planned length) and the
+    imaging noise `sigma_mm` (ridge regression, the posterior mean): early, when a few noisy
+    images span little depth, a straight-line fit extrapolated over the path would multiply
+    their noise; the prior keeps it near the planned target until the data say otherwise."""
     obs = np.asarray(observations, float).reshape(-1, 3)
-    if len(obs) < MIN_FIT_OBSERVATIONS or np.ptp(obs[:, 0]) <= 0:
-        return obs[-1, 1:].copy()
-    A = np.column_stack([np.ones(len(obs)), obs[:, 0]])
-    fit, *_ = np.linalg.lstsq(A, obs[:, 1:], rcond=None)
-    return fit[0] + fit[1] * arrival_depth_mm
+    d, dev = obs[:, 0], obs[:, 1:] - np.asarray(planned_xy, float)
+    ridge = (max(sigma_mm, 1e-3) * length_mm / prior_shift_mm) ** 2
+    b = (d[:, None] * dev).sum(axis=0) / (np.dot(d, d) + ridge)
+    return np.asarray(planned_xy, float) + b * min(max(arrival_depth_mm, 0.0), length_mm)
+
+
+def smoothed_progress(progress, ds_mm: float) -> float:
+    """The tip's progress [mm] now from the projected progress of the last tracker samples
+    (oldest first), one sample every `ds_mm` of insertion: each brought forward by what was
+    inserted since, then averaged (the along-path part of the tracker noise, divided by sqrt(K))."""
+    s = np.asarray(progress, float)
+    return float(np.mean(s + ds_mm * np.arange(len(s) - 1, -1, -1)))
+
+
+def smoothed_tip(pose_on_path, window) -> tuple[float, float, float]:
+    """The tip pose (x, y, theta) [mm, rad] estimated from the tracker: the current path's pose
+    (x, y, theta) at the tip's projected progress, moved by the mean lateral and heading errors
+    (e_y [mm], e_theta [rad]) of the last tracker samples on that path, `window`. Averaging K
+    samples divides the tracker's noise by sqrt(K); the errors change over centimetres of
+    insertion, so the lag of a 1 mm window is negligible."""
+    x, y, theta = pose_on_path
+    e = np.asarray(window, float).reshape(-1, 2).mean(axis=0)
+    return float(x - np.sin(theta) * e[0]), float(y + np.cos(theta) * e[0]), float(theta + e[1])
 
 
 @dataclass(frozen=True)
@@ -103,6 +126,9 @@ class ReplanSettings:
     budget_mm: float = 2.0
     headings: int = 11
     half_width_rad: float = 0.3
+    pose_window: int = 20  # tracker samples averaged for the tip's pose (smoothed_tip)
+    start_from: str = "tip"  # "tip": the tracked tip state; "reference": the current path's state at the progress
+    tolerance_mm: float = 0.1  # a scheduled replan is skipped while the path's end is this close to the estimate
 
     @property
     def on(self) -> bool:
@@ -118,11 +144,14 @@ def replan_reason(settings: ReplanSettings, inserted_mm: float, next_due_mm: flo
                   predicted_error_mm: float, new_estimate: bool) -> str | None:
     """Why to replan now, or None: every `every_mm` of insertion (`next_due_mm` reached), and at
     once when a new target estimate puts the current path's end more than the budget from it;
-    never with less than settings.min_remaining_mm [mm] of the path left (it could not turn)."""
+    never with less than settings.min_remaining_mm [mm] of the path left (it could not turn).
+    A scheduled replan is skipped (None) while the end is within settings.tolerance_mm of the
+    latest estimate: it would return the same path; `predicted_error_mm` is the distance [mm]
+    between the current path's end and the latest estimate."""
     if not settings.on or remaining_mm < settings.min_remaining_mm:
         return None
     if inserted_mm >= next_due_mm - 1e-9:
-        return "scheduled"
+        return "scheduled" if predicted_error_mm > settings.tolerance_mm else None
     if new_estimate and predicted_error_mm > settings.budget_mm:
         return "predicted end error"
     return None
@@ -162,9 +191,10 @@ def relaxed_clearance(world: ReplanWorld, tip_xy) -> float:
 
 
 def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current: CurvaturePath, s0: float,
-           theta_T: float) -> ReplanOutcome:
+           theta_T: float, full_planner: bool = True) -> ReplanOutcome:
     """Plan from the tip state `tip` = (x, y, theta, kappa) to `target_xy` [mm], warm-started from
-    `current` beyond progress `s0` [mm] (see the module docstring)."""
+    `current` beyond progress `s0` [mm] (see the module docstring); without `full_planner`, only
+    the re-aimed remainder is tried (the caller knows the full planner just failed nearby)."""
     t0 = time.perf_counter()
     tip = tuple(float(v) for v in tip)
     clearance = relaxed_clearance(world, tip[:2])
@@ -174,7 +204,10 @@ def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current
     field_ = replace(world.field, clearance_mm=clearance)
     thetas = theta_T + np.linspace(-settings.half_width_rad, settings.half_width_rad, settings.headings)
     chosen, stage, why = _reaimed(query, thetas, current, s0, world.riskmap, field_), "re-aimed", ""
-    if chosen is None:
+    if chosen is None and not full_planner:
+        why = "no re-aimed candidate feasible (full planner skipped: it failed for an estimate within "\
+              f"{RETRY_FULL_MM:g} mm)"
+    elif chosen is None:
         result = plan_fans([replace(query, thetas=tuple(float(t) for t in thetas))], world.riskmap, field_)[0]
         chosen, stage, why = result.selected_candidate, "full planner", result.failure_summary()
     elapsed = time.perf_counter() - t0

@@ -62,7 +62,9 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
     steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem(
         "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps,
-                                             replanning=replanning is not None))
+                                             replanning=replanning is not None,
+                                             keep_integral=replanning is not None
+                                             and replanning.settings.start_from == "reference"))
     sensor = None
     pose_port = plant.GetOutputPort("tip_pose")
     if disturbances.noisy:

@@ -238,7 +238,7 @@ def montecarlo_figure(rows, per_controller, path, budget_mm: float) -> None:
               ("max_tracking_error_mm", "max tracking error [mm]", None),
               ("min_clearance_mm", "minimum clearance [mm]", None)]
     for ax, (key, label, budget) in zip(axes.ravel(), panels):
-        values = [_finite([r[key] for r in rows if r["controller"] == n and key in r]) for n in names]
+        values = [_finite([r[key] for r in rows if r.get("arm", r["controller"]) == n and key in r]) for n in names]
         finite = np.concatenate(values) if any(len(v) for v in values) else np.zeros(1)
         bins = np.linspace(finite.min(), finite.max() + 1e-9, 30)
         for n, v in zip(names, values):

@@ -109,9 +109,25 @@ class Task:
     plan_coeffs: tuple[float, ...]
     plan_length: float
     plan_theta_T: float
-    replan: bool
+    oracle_preop: bool  # plan to the shifted target before insertion (perfect pre-operative knowledge)
     omega: float | None = None  # controller bandwidth [rad/mm]; None: the law's default
     speed: float | None = None  # insertion speed [mm/s]; None: the probe's
+    replan_every_mm: float = 0.0  # on-line replanning every this many mm (0: the pre-operative plan)
+    observe_every_mm: float = 5.0  # target imaging every this many mm of insertion
+    target_sigma_mm: float = 0.3  # imaging noise per axis [mm]
+    replan_start: str = "tip"  # planner.replan.ReplanSettings.start_from
+
+    @property
+    def arm(self) -> str:
+        return arm_label(self.controller, self.replan_every_mm, self.oracle_preop)
+
+
+def arm_label(controller: str, replan_every_mm: float = 0.0, oracle_preop: bool = False) -> str:
+    """An arm's name: the controller, '+replan<MM>mm' with on-line replanning, '+oracle-preop' for
+    the reference arm planned to the shifted target before insertion."""
+    if oracle_preop:
+        return f"{controller}+oracle-preop"
+    return controller if replan_every_mm == 0 else f"{controller}+replan{replan_every_mm:g}mm"
 
 
 @lru_cache(maxsize=4)
@@ -124,7 +140,8 @@ def _workspace(scenario_path: str):
 
 
 def run_task(task: Task) -> dict:
-    """Plan (if replanning) and simulate one run; the CSV row: draws and every sim metric. A run
+    """Plan (oracle arm) and simulate one run, replanning on line in a replanning arm; the CSV row:
+    draws and every sim metric (and, under "_replan_times_s", each replan's time). A run
     that raises (say, a registration error that starts the tip off the map) becomes a failed row
     whose `error` names the exception, so one bad draw never aborts a study."""
     with threadpool_limits(limits=1):
@@ -132,14 +149,15 @@ def run_task(task: Task) -> dict:
             return _run_task(task)
         except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
             error = f"{type(exc).__name__}: {exc}".replace("\n", " ")
-            return {**_draw_row(task), "planned": not task.replan, "passed": False, "reached_target": False,
+            return {**_draw_row(task), "planned": not task.oracle_preop, "passed": False, "reached_target": False,
                     "end_reason": f"error: {error}", "error": error}
 
 
 def _draw_row(task: Task) -> dict:
     """The CSV columns that describe the run's draws."""
     d = task.draw
-    return {"run": task.run, "controller": task.controller, "gain_error": d.gain_error,
+    return {"run": task.run, "controller": task.controller, "arm": task.arm, "replan_every_mm": task.replan_every_mm,
+            "oracle_preop": task.oracle_preop, "gain_error": d.gain_error,
             "kappa_disturbance": d.kappa_disturbance, "registration_dx_mm": d.registration[0],
             "registration_dy_mm": d.registration[1], "registration_dtheta_rad": d.registration[2],
             "target_shift_dx_mm": d.target_shift[0], "target_shift_dy_mm": d.target_shift[1],
@@ -159,7 +177,7 @@ def _run_task(task: Task) -> dict:
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
     path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
     row = {**_draw_row(task), "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe)}
-    if task.replan:
+    if task.oracle_preop:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
         chosen = _plan_or_none(shifted, ws)
         if chosen is None:
@@ -172,9 +190,16 @@ def _run_task(task: Task) -> dict:
     reference = PathReference(path)
     speed = task.speed or probe.speed_mm_s
     config = RunConfig(controller=task.controller, omega=task.omega, speed=speed)
-    log = simulate(path, probe, riskmap.grid, config, dist, reference)
+    setup = None
+    if task.replan_every_mm > 0:
+        from sting_sim.replanning import make_setup
+
+        setup = make_setup(query, riskmap, field_, probe, path, theta_T, d.target_shift, task.replan_every_mm,
+                           task.observe_every_mm, task.target_sigma_mm, d.noise_seed, task.replan_start)
+    log = simulate(path, probe, riskmap.grid, config, dist, reference, setup)
+    theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), theta_T)
     metrics = score(log, reference, field_, probe, target, theta_T, speed)
-    return {**row, **metrics, "wall_s": log.wall_s}
+    return {**row, **metrics, "wall_s": log.wall_s, "_replan_times_s": [r["plan_time_s"] for r in log.replans]}
 
 
 def _plan_or_none(query, ws):
@@ -218,14 +243,15 @@ PERCENTILE_METRICS = ("max_tracking_error_mm", "rms_tracking_error_mm", "final_p
                       "min_clearance_mm", "max_abs_kappa")
 
 
-def summarise(rows: list[dict], controllers: list[str]) -> dict:
-    """Per controller: success rate with its Wilson 95 % interval, percentiles of the errors and
-    clearance, bound violations, the runs outside the design range of the curvature guarantee
-    (sting_sim.scoring.outside_design_range) and those inside it that still passed kappa_max
-    (zero by construction)."""
+def summarise(rows: list[dict], arms: list[str]) -> dict:
+    """Per arm (sting_sim.montecarlo.arm_label: a controller, with on-line replanning or the
+    oracle pre-operative plan): success rate with its Wilson 95 % interval, percentiles of the
+    errors and clearance, bound violations, the runs outside the design range of the curvature
+    guarantee (sting_sim.scoring.outside_design_range) and those inside it that still passed
+    kappa_max (zero by construction), and the replans with percentiles of their times [s]."""
     out = {}
-    for c in controllers:
-        mine = [r for r in rows if r["controller"] == c]
+    for c in arms:
+        mine = [r for r in rows if r.get("arm", r["controller"]) == c]
         simulated = [r for r in mine if r.get("planned", True) and "max_tracking_error_mm" in r]
         passed = sum(bool(r["passed"]) for r in mine)
         lo, hi = wilson_interval(passed, len(mine))
@@ -245,8 +271,19 @@ def summarise(rows: list[dict], controllers: list[str]) -> dict:
             "runs_with_kappa_violations_in_design_range": sum(
                 r.get("kappa_violations", 0) > 0 and not r.get("outside_design_range", False) for r in simulated),
             "percentiles": pct,
+            "replans": int(sum(r.get("replans", 0) for r in simulated)),
+            "replan_time_s": _replan_times([t for r in mine for t in r.get("_replan_times_s", ())]),
         }
     return out
+
+
+def _replan_times(times) -> dict | None:
+    """p50, p95 and max [s] of every replan's time, None without replans."""
+    if not times:
+        return None
+    v = np.array(times, float)
+    return {"count": len(v), "p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max())}
 
 
 def _ignore_sigint():
@@ -274,8 +311,8 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,
         except BrokenProcessPool:  # a worker was killed (out of memory, kill -9): keep what finished
             print("sting-sim: a worker process died; keeping the finished runs", file=sys.stderr)
             interrupted = True
-    order = {t: i for i, t in enumerate(dict.fromkeys(t.controller for t in tasks))}
-    return sorted(rows, key=lambda r: (order[r["controller"]], r["run"])), interrupted
+    order = {a: i for i, a in enumerate(dict.fromkeys(t.arm for t in tasks))}
+    return sorted(rows, key=lambda r: (order[r["arm"]], r["run"])), interrupted
 
 
 def _collect(results, rows, progress, stop):
@@ -332,9 +369,18 @@ def _execute_dask(tasks, scheduler, rows, progress, stop):
         client.close()
 
 
-def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers, replan: bool):
+def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers,
+               oracle_preop: bool = False, replan_every=(0.0,), observe_every_mm: float = 5.0,
+               target_sigma_mm: float = 0.3, replan_start: str = "tip"):
+    """One task per run and arm, every arm on the same draws: each controller with each
+    `replan_every` [mm] (0: the pre-operative plan kept), and with `oracle_preop` an extra arm
+    per controller planned to each run's shifted target before insertion."""
     draws = [draw(spreads, seed, i) for i in range(runs)]
+    arms = [(c, float(e), False) for c in controllers for e in replan_every]
+    arms += [(c, 0.0, True) for c in controllers] if oracle_preop else []
     return [Task(i, c, draws[i], spreads, str(scenario.path), tuple(chosen.path.start),
-                 tuple(float(v) for v in chosen.path.coeffs), chosen.path.length, chosen.theta_T, replan)
-            for c in controllers for i in range(runs)]
+                 tuple(float(v) for v in chosen.path.coeffs), chosen.path.length, chosen.theta_T, oracle,
+                 replan_every_mm=e, observe_every_mm=observe_every_mm, target_sigma_mm=target_sigma_mm,
+                 replan_start=replan_start)
+            for c, e, oracle in arms for i in range(runs)]
 

@@ -3,8 +3,10 @@
 Every controller period it advances the insertion depth d = v t [mm], takes the intra-operative
 target observations that are due (planner.replan.TargetImaging, observing the moving target
 planner.replan.TargetMotion) and predicts where the target will be when the tip arrives
-(planner.replan.predict_target), asks planner.replan.replan_reason whether to replan, and if so
-plans from the tracked tip (measured pose, kappa = k_offset x encoder offset) with
+(planner.replan.predict_target), keeps the Frenet errors of the last tracker samples on the
+current path (for planner.replan.smoothed_tip), asks planner.replan.replan_reason whether to replan, and if so
+plans from the tracked tip (its pose smoothed over the last samples, kappa = k_offset x encoder
+offset) with
 planner.replan.replan. Its abstract state holds the current path, its reference and version
 number, the latest target estimate, the next scheduled depth and the records of every replan;
 the "reference" output feeds the tracking controller (controllers.systems), which restarts its
@@ -25,8 +27,8 @@ from controllers.reference import PathReference
 from controllers.systems import VersionedReference
 from planner.curvature_path import CurvaturePath
 from planner.fan import PlanQuery
-from planner.replan import (ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
-                            replan_reason)
+from planner.replan import (RETRY_FULL_MM, ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
+                            replan_reason, smoothed_progress, smoothed_tip)
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ class ReplannerState:
     next_observation: int  # index of the next imaging observation
     next_due_mm: float  # insertion depth of the next scheduled replan
     records: tuple  # one dict per replan (sim.json "replans")
+    window: tuple = ()  # (s, e_y, e_theta) of the last tracker samples on the current path
+    failed_at: tuple | None = None  # the estimate the full planner last failed for
 
     def __copy__(self):
         return self
@@ -72,7 +76,7 @@ class Replanner(LeafSystem):
     def __init__(self, setup: ReplanSetup, reference: PathReference, k_offset: float, speed_mm_s: float,
                  period_s: float):
         super().__init__()
-        self.setup, self._k_offset, self._speed = setup, k_offset, speed_mm_s
+        self.setup, self._k_offset, self._speed, self._period = setup, k_offset, speed_mm_s, period_s
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._progress = self.DeclareVectorInputPort("progress", 1)
@@ -100,30 +104,46 @@ class Replanner(LeafSystem):
             observations += ((float(d), float(xy[0]), float(xy[1])),)
             k += 1
         new_estimate = k != st.next_observation
-        path = st.path
+        path, reference = st.path, st.current.reference
+        err = reference.errors(float(pose[0]), float(pose[1]), float(pose[2]), float(progress))
+        window = (st.window + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
         estimate = st.estimate
         if new_estimate:
-            estimate = tuple(float(v) for v in predict_target(observations, depth + path.length - progress))
-        predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate)))) if new_estimate else 0.0
+            arrival = depth + path.length - progress
+            estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
+                                                              setup.motion.length_mm, sigma_mm=setup.imaging.sigma_mm))
+        predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
-        if reason is None:
-            return st if not new_estimate else replace(st, estimate=estimate, observations=observations,
-                                                       next_observation=k)
-        tip = (float(pose[0]), float(pose[1]), float(pose[2]), self._k_offset * float(offset))
-        outcome = replan(setup.world, setup.settings, tip, estimate, path, float(progress), st.theta_T)
         every = setup.settings.every_mm
+        if reason is None:
+            next_due = st.next_due_mm
+            if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
+                next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
+            return replace(st, estimate=estimate, observations=observations, next_observation=k, window=window,
+                           next_due_mm=next_due)
+        s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
+        on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
+        if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
+            tip = (*on_path, float(path.kappa(s_hat)))
+        else:
+            tip = (*smoothed_tip(on_path, [w[1:] for w in window]), self._k_offset * float(offset))
+        full = st.failed_at is None or np.hypot(*np.subtract(estimate, st.failed_at)) >= RETRY_FULL_MM
+        outcome = replan(setup.world, setup.settings, tip, estimate, path, s_hat, st.theta_T, full)
+        failed_at = estimate if outcome.path is None and full else (None if outcome.path is not None else st.failed_at)
         next_due = (np.floor(depth / every + 1e-9) + 1) * every
         record = {"t": float(t), "inserted_mm": depth, "reason": reason, "tip": list(tip),
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
-                  "predicted_end_error_mm": float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))}
+                  "predicted_end_error_mm": predicted}
         current, theta_T = st.current, st.theta_T
         if outcome.path is not None:
+            window = ()
             current = VersionedReference(PathReference(outcome.path), current.version + 1)
             theta_T = outcome.theta_T
             record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
                           theta_T=float(theta_T), version=current.version)
-        return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,))
+        return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
+                              window, failed_at)
 
     def _calc_reference(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().current)
@@ -150,7 +170,8 @@ def query_from_plan(record: dict, path_theta_T: float, max_order: int = 7) -> Pl
 
 
 def make_setup(query: PlanQuery, riskmap, field_, probe, path: CurvaturePath, theta_T: float, shift_mm,
-               every_mm: float, observe_every_mm: float = 5.0, sigma_mm: float = 0.3, seed: int = 0) -> ReplanSetup:
+               every_mm: float, observe_every_mm: float = 5.0, sigma_mm: float = 0.3, seed: int = 0,
+               start_from: str = "tip") -> ReplanSetup:
     """The setup of one run: the target at query.target moves by `shift_mm` (dx, dy) linearly over
     the planned length of `path`; observed every `observe_every_mm` with noise `sigma_mm`; the
     replanning budget is the probe's control error and the curvature cap the governor's."""
@@ -159,5 +180,6 @@ def make_setup(query: PlanQuery, riskmap, field_, probe, path: CurvaturePath, th
     world = ReplanWorld(query, riskmap, field_, probe.outer_diameter_mm / 2,
                         actuator_model(probe, probe.speed_mm_s).kappa_command_max)
     motion = TargetMotion(tuple(map(float, query.target[:2])), tuple(map(float, shift_mm)), float(path.length))
-    return ReplanSetup(ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm), world, motion,
+    return ReplanSetup(ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm, start_from=start_from),
+                       world, motion,
                        TargetImaging(observe_every_mm, sigma_mm, seed), theta_T)

@@ -219,3 +219,19 @@ def test_no_tissue_in_the_design_range_bends_the_probe_past_kappa_max(name, cont
     dist = Disturbances(gain_error=gain, noise_mm=noise_mm, noise_deg=noise_deg, delay_s=delay_s, seed=seed)
     log, m = run(name, controller, dist, omega=omega, speed=speed)
     assert_within_the_clip(log, m)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_replanning_on_line_keeps_every_sample_within_the_clip(seed):
+    """New references mid-run (a 3 mm brain shift, replanning every 5 mm from the noisy tracker)
+    do not break the governor's bound: it bounds the offset whatever the reference."""
+    from sting_sim.replanning import make_setup
+
+    path, ref, grid, field_, query, theta_T = planned("default")
+    ws = Workspace.from_scenario("default")
+    dist = Disturbances(gain_error=U if seed % 2 else -U, noise_mm=1.0, noise_deg=2.0, delay_s=0.2, seed=seed)
+    setup = make_setup(query, ws.riskmap, field_, PROBE, path, theta_T, (2.1, -2.1), 5.0, 5.0, 0.3, seed)
+    log = simulate(path, PROBE, grid, RunConfig(controller="chained", omega=0.1), dist, ref, setup)
+    m = score(log, ref, field_, PROBE, setup.motion.final, theta_T, PROBE.speed_mm_s)
+    assert sum(r["status"] == "replanned" for r in log.replans) >= 1
+    assert_within_the_clip(log, m)

@@ -179,7 +179,15 @@ def build_parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=integer, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
-    p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
+    p.add_argument("--oracle-preop", action="store_true",
+                   help="add a reference arm per controller planned to each run's shifted target before insertion "
+                        "(perfect pre-operative knowledge of the shift)")
+    p.add_argument("--replan", action="store_true", help=argparse.SUPPRESS)  # renamed: a one-line error
+    p.add_argument("--replan-every", type=float, action="append", metavar="MM",
+                   help="on-line replanning every MM of insertion (0: the pre-operative plan); repeat for arms, "
+                        "all on the same draws (default 0)")
+    p.add_argument("--observe-every", type=float, metavar="MM", help="target imaging every MM of insertion (default 5)")
+    p.add_argument("--target-sigma", type=float, metavar="MM", help="target imaging noise std per axis (default 0.3)")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),

@@ -37,7 +37,25 @@ def _check_args(args) -> list[str]:
     for c in controllers:
         if c not in LAWS:
             raise InputError(f"unknown controller {c!r}; choose from {', '.join(LAWS)}")
+    if getattr(args, "replan", False):
+        raise InputError("--replan is now --oracle-preop (plan each run to its shifted target before insertion); "
+                         "on-line replanning is --replan-every MM")
     return list(dict.fromkeys(controllers))
+
+
+def replan_arms(args) -> tuple[list[float], float, float]:
+    """The --replan-every values (default [0]: the pre-operative plan), --observe-every and
+    --target-sigma [mm], checked: finite and >= 0, imaging every > 0 mm."""
+    everies = [0.0] if not getattr(args, "replan_every", None) else args.replan_every
+    observe = getattr(args, "observe_every", None) or 5.0
+    sigma = 0.3 if getattr(args, "target_sigma", None) is None else args.target_sigma
+    for name, v in [("--replan-every", e) for e in everies] + [("--observe-every", observe),
+                                                               ("--target-sigma", sigma)]:
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
+    if observe <= 0:
+        raise InputError(f"--observe-every must be > 0 mm, got {observe}")
+    return list(dict.fromkeys(float(e) for e in everies)), float(observe), float(sigma)
 
 
 def prepare(args):
@@ -55,16 +73,16 @@ def prepare(args):
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
-    columns = list(dict.fromkeys(k for r in rows for k in r))
+    columns = list(dict.fromkeys(k for r in rows for k in r if not k.startswith("_")))  # "_": summary only
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_bytes(path, buf.getvalue().encode())
 
 
 def print_summary(summary: dict) -> None:
-    print(f"{'controller':12s} {'runs':>5s} {'passed':>7s} {'success':>8s} {'Wilson 95 %':>16s} "
+    print(f"{'arm':24s} {'runs':>5s} {'passed':>7s} {'success':>8s} {'Wilson 95 %':>16s} "
           f"{'final err p50/p95':>18s} {'track p95':>10s} {'clear p5':>9s} {'violating':>9s}")
     for name, s in summary.items():
         pct = s["percentiles"]
@@ -73,11 +91,12 @@ def print_summary(summary: dict) -> None:
             return pct[key][p] if pct[key] else math.nan
 
         rate = s["success_rate"] if s["success_rate"] is not None else math.nan
-        print(f"{name:12s} {s['runs']:5d} {s['passed']:7d} {rate:8.1%} "
+        print(f"{name:24s} {s['runs']:5d} {s['passed']:7d} {rate:8.1%} "
               f"[{s['wilson95'][0]:6.1%}, {s['wilson95'][1]:6.1%}] "
               f"{get('final_position_error_mm', 'p50'):8.2f}/{get('final_position_error_mm', 'p95'):.2f} mm "
               f"{get('max_tracking_error_mm', 'p95'):7.2f} mm {get('min_clearance_mm', 'p5'):6.2f} mm "
-              f"{s['runs_with_bound_violations']:9d}")
+              f"{s['runs_with_bound_violations']:9d}"
+              + (f"  replan p95 {s['replan_time_s']['p95'] * 1e3:.1f} ms" if s.get("replan_time_s") else ""))
 
 
 def run(args) -> int:
@@ -86,16 +105,22 @@ def run(args) -> int:
     ws, spreads, chosen, controllers = prepare(args)
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
-    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.replan)
+    everies, observe, sigma = replan_arms(args)
+    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.oracle_preop,
+                          everies, observe, sigma)
+    arms = list(dict.fromkeys(t.arm for t in tasks))
     with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
         with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
             rows, interrupted = mc.execute(tasks, args.jobs, args.scheduler, bar.update, stop)
         if interrupted:
             print(f"interrupted: keeping the {len(rows)} finished of {len(tasks)} runs")
         summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
-                   "controllers": controllers, "replan": args.replan, "spreads": asdict(spreads),
-                   "completed": len(rows), "interrupted": interrupted,
-                   "per_controller": mc.summarise(rows, controllers)}
+                   "controllers": controllers, "oracle_preop": args.oracle_preop, "replan_every_mm": everies,
+                   "observe_every_mm": observe, "target_sigma_mm": sigma,
+                   "arms": [{"name": t.arm, "controller": t.controller, "replan_every_mm": t.replan_every_mm,
+                             "oracle_preop": t.oracle_preop} for t in {t.arm: t for t in tasks}.values()],
+                   "spreads": asdict(spreads), "completed": len(rows), "interrupted": interrupted,
+                   "per_controller": mc.summarise(rows, arms)}
         names = write_outputs(rows, summary, out, ws.probe.control_error_mm)
     print_summary(summary["per_controller"])
     for name in names:

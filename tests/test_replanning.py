@@ -1,0 +1,186 @@
+"""On-line replanning inside the closed loop (issue 10): a target that moves during insertion
+(brain shift) is reached by replanning from the tracked tip; the curvature bound still holds;
+each replan starts at the tip with its curvature; bad input is refused before the run."""
+
+import json
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from controllers.reference import PathReference
+from planner import Workspace, plan
+from planner.curvature_path import CurvaturePath, polyval, shifted_coeffs
+from planner.replan import (ReplanSettings, TargetImaging, TargetMotion, predict_target, replan_reason)
+from sting_sim.diagram import Disturbances
+from sting_sim.replanning import make_setup
+from sting_sim.run import RunConfig, actuator_model, simulate
+from sting_sim.scoring import score
+from tests.conftest import ROOT, assert_one_line_error
+
+SHIFT = (2.1, -2.1)  # 3 mm, mostly across the arrival direction
+NOISY = Disturbances(noise_mm=0.5, noise_deg=1.0, seed=4)
+
+
+@lru_cache(maxsize=1)
+def planned():
+    ws = Workspace.from_scenario("default")
+    query = ws.query()
+    return ws, query, plan(query, ws).selected_candidate
+
+
+def run(every, dist=Disturbances(), shift=SHIFT, sigma=0.3, controller="chained"):
+    ws, query, chosen = planned()
+    probe = ws.probe
+    setup = make_setup(query, ws.riskmap, ws.field, probe, chosen.path, chosen.theta_T, shift, every, 5.0, sigma,
+                       dist.seed)
+    ref = PathReference(chosen.path)
+    log = simulate(chosen.path, probe, ws.riskmap.grid, RunConfig(controller=controller), dist, ref, setup)
+    theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), chosen.theta_T)
+    return log, score(log, ref, ws.field, probe, setup.motion.final, theta_T, probe.speed_mm_s), setup
+
+
+# --- plain code --------------------------------------------------------------------------------
+
+def test_the_target_moves_linearly_with_depth_and_then_stays():
+    m = TargetMotion((10.0, 20.0), (2.0, -1.0), 80.0)
+    assert np.allclose(m.position(0.0), [10, 20]) and np.allclose(m.position(40.0), [11, 19.5])
+    assert np.allclose(m.position(200.0), [12, 19]) and np.allclose(m.final, [12, 19])
+
+
+def test_imaging_is_seeded_and_noisy_with_the_given_sigma():
+    m = TargetMotion((0.0, 0.0), (0.0, 0.0), 80.0)
+    a, b = TargetImaging(5.0, 0.3, 1), TargetImaging(5.0, 0.3, 2)
+    assert np.array_equal(a.observe(3, m)[1], a.observe(3, m)[1]) and not np.array_equal(a.observe(3, m)[1],
+                                                                                           b.observe(3, m)[1])
+    errors = np.array([a.observe(k, m)[1] for k in range(2000)])
+    assert errors.std() == pytest.approx(0.3, rel=0.05) and a.observe(3, m)[0] == 15.0
+
+
+def test_the_target_prediction_fits_the_shift_rate_and_trusts_few_images_little():
+    obs = [(d, 1.0 + 0.02 * d, 2.0 - 0.01 * d) for d in np.arange(0.0, 85.0, 5.0)]
+    many = predict_target(obs, 80.0, (1.0, 2.0), 80.0, sigma_mm=0.01)
+    assert np.allclose(many, [2.6, 1.2], atol=1e-3)  # exact data: the line
+    few = predict_target(obs[:3], 80.0, (1.0, 2.0), 80.0, sigma_mm=0.3)
+    assert 1.0 < few[0] < 1.0 + 0.5 * 1.6  # three images over 10 mm: shrunk towards the plan
+
+
+def test_replans_are_due_every_distance_or_on_a_large_predicted_error_but_never_near_the_end():
+    s = ReplanSettings(every_mm=5.0, budget_mm=2.0)
+    assert replan_reason(s, 5.0, 5.0, 40.0, 0.5, False) == "scheduled"
+    assert replan_reason(s, 5.0, 5.0, 40.0, 0.05, False) is None  # the path already ends at the estimate
+    assert replan_reason(s, 6.0, 10.0, 40.0, 2.5, True) == "predicted end error"
+    assert replan_reason(s, 6.0, 10.0, 40.0, 2.5, False) is None  # no new estimate, nothing new to plan for
+    assert replan_reason(s, 10.0, 10.0, 4.9, 9.0, True) is None  # 4.9 mm left cannot turn
+    assert replan_reason(ReplanSettings(every_mm=0.0), 10.0, 0.0, 40.0, 9.0, True) is None
+
+
+def test_the_shifted_polynomial_is_the_remainder_of_the_path():
+    c = np.array([0.001, 2e-4, -3e-6, 1e-8, -2e-11])
+    sigma = np.linspace(0, 30, 7)
+    assert np.allclose(polyval(shifted_coeffs(c, 12.5), sigma), polyval(c, 12.5 + sigma), rtol=0, atol=1e-15)
+
+
+# --- the closed loop -----------------------------------------------------------------------------
+
+def test_a_3mm_brain_shift_is_reached_within_1mm_with_replanning_and_missed_without():
+    _, pre, _ = run(0.0)
+    log, on, _ = run(5.0)
+    assert pre["final_position_error_mm"] > 2.0 and not pre["passed"]
+    assert on["final_position_error_mm"] <= 1.0 and on["passed"] and on["replans"] >= 3
+    assert on["bound_violations"] == 0 and on["max_tracking_error_mm"] <= 0.1
+
+
+def test_with_tracker_and_imaging_noise_the_moved_target_is_reached_within_2mm():
+    log, m, _ = run(5.0, NOISY)
+    assert m["final_position_error_mm"] <= 2.0 and m["passed"] and m["replans"] >= 1
+
+
+def test_replanning_without_a_shift_still_reaches_the_planned_target():
+    """Replanning chases the imaging noise (0.3 mm): 0.63 mm here, where the kept plan has 0."""
+    log, m, _ = run(5.0, shift=(0.0, 0.0))
+    assert m["final_position_error_mm"] <= 1.0 and m["passed"]
+
+
+def test_each_replan_starts_at_the_recorded_tip_with_its_curvature_and_no_jump_in_curvature():
+    ws, _, _ = planned()
+    act = actuator_model(ws.probe, ws.probe.speed_mm_s)
+    for dist in (Disturbances(), NOISY):
+        log, _, _ = run(5.0, dist)
+        done = [r for r in log.replans if r["status"] == "replanned"]
+        assert done and all(r["status"].startswith("kept: ") for r in log.replans if r not in done)
+        for r in done:
+            path = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"]), r["length"])
+            assert path.coeffs[0] == pytest.approx(r["tip"][3], abs=1e-12)
+            k = int(np.argmin(np.abs(log.t - r["t"])))
+            assert log.t[k] == pytest.approx(r["t"], abs=1e-9)
+            # the tip's nominal curvature from the encoder offset at that sample: continuous
+            assert r["tip"][3] == pytest.approx(act.k_offset * log.offset[k], abs=1e-12)
+            # the tip pose: the tracker's samples on the path averaged over the last 1 mm (the
+            # lateral error changes over centimetres: the average lags it by micrometres)
+            truth = np.array([log.x[k], log.y[k], log.theta[k]])
+            tol = (0.3, 0.3, np.deg2rad(1.0)) if dist.noisy else (1e-4, 1e-4, 1e-5)
+            assert np.all(np.abs(np.array(r["tip"][:3]) - truth) <= tol)
+            assert np.hypot(*(path.end_state()[:2] - r["target_estimate"])) <= 1e-6
+            assert r["plan_time_s"] > 0 and r["inserted_mm"] == pytest.approx(r["t"] * ws.probe.speed_mm_s)
+
+
+@pytest.mark.parametrize("gain", [-0.2, 0.2])
+def test_the_curvature_bound_holds_in_every_sample_with_replanning_under_gain_error_and_delay(gain):
+    ws, _, _ = planned()
+    act = actuator_model(ws.probe, ws.probe.speed_mm_s)
+    dist = Disturbances(gain_error=gain, noise_mm=0.5, noise_deg=1.0, delay_s=0.2, seed=9)
+    log, m, _ = run(5.0, dist)
+    clip = act.kappa_command_max / act.k_offset
+    assert np.abs(log.kappa).max() <= ws.probe.kappa_max_per_mm * (1 + 1e-12)
+    assert np.abs(log.offset).max() <= clip * (1 + 1e-12)
+    assert m["bound_violations"] == 0 and m["replans"] >= 1
+
+
+# --- the command line ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def plan_json(tmp_path_factory):
+    from tests.conftest import run_cli
+
+    out = tmp_path_factory.mktemp("plan")
+    proc = run_cli("plan", "--scenario", ROOT / "data" / "scenarios" / "default.toml", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    return out / "plan.json"
+
+
+def test_simulate_replans_and_records_each_replan(cli, plan_json, tmp_path):
+    proc = cli("simulate", "--plan", plan_json, "--target-shift", "2.1,-2.1", "--replan-every", "5", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    sim = json.loads((tmp_path / "sim.json").read_text())
+    assert sim["replans"] and sim["metrics"]["final_position_error_mm"] <= 1.0
+    for key in ("t", "inserted_mm", "tip", "target_estimate", "plan_time_s", "status"):
+        assert key in sim["replans"][0]
+    assert {"coeffs", "length"} <= set(next(r for r in sim["replans"] if r["status"] == "replanned"))
+    assert sim["target"]["true"] == pytest.approx([sim["target"]["planned"][0] + 2.1, sim["target"]["planned"][1] - 2.1])
+    assert sim["params"]["replanning"]["every_mm"] == 5.0
+
+
+def test_replanning_without_a_shift_is_fine(cli, plan_json, tmp_path):
+    proc = cli("simulate", "--plan", plan_json, "--replan-every", "10", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "sim.json").read_text())["replans"]
+
+
+@pytest.mark.parametrize("extra, words", [
+    (("--replan-every", "-1"), "--replan-every must be a finite number >= 0"),
+    (("--replan-every", "nan"), "--replan-every must be a finite number >= 0"),
+    (("--observe-every", "-5"), "--observe-every must be a finite number >= 0"),
+    (("--observe-every", "0"), "--observe-every must be > 0"),
+    (("--target-sigma", "nan"), "--target-sigma must be a finite number >= 0"),
+    (("--target-sigma", "-0.1"), "--target-sigma must be a finite number >= 0"),
+    (("--target-shift", "nan,0"), "--target-shift: NaN"),
+    (("--target-shift", "1"), "--target-shift needs 2"),
+    (("--target-shift", "9,-9"), "inside Avoid"),
+    (("--target-shift", "500,0"), "outside the map"),
+])
+def test_bad_replanning_input_is_one_line_and_writes_nothing(cli, plan_json, tmp_path, extra, words):
+    out = tmp_path / "out"
+    proc = cli("simulate", "--plan", plan_json, "--replan-every", "5", *extra, "--out", out)
+    assert_one_line_error(proc, words)
+    assert not (out / "sim.json").exists()

@@ -184,3 +184,53 @@ def test_bad_replanning_input_is_one_line_and_writes_nothing(cli, plan_json, tmp
     proc = cli("simulate", "--plan", plan_json, "--replan-every", "5", *extra, "--out", out)
     assert_one_line_error(proc, words)
     assert not (out / "sim.json").exists()
+
+
+# --- Monte Carlo arms ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    from tests.conftest import run_cli
+
+    out = tmp_path_factory.mktemp("mc")
+    proc = run_cli("montecarlo", "--scenario", ROOT / "data" / "scenarios" / "default.toml", "--runs", 3, "--seed", 2,
+                   "--replan-every", 0, "--replan-every", 5, "--oracle-preop", "--quiet", "--jobs", 2, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_every_replanning_arm_sees_the_same_draws_and_is_summarised(study):
+    import csv
+
+    rows = list(csv.DictReader(open(study / "runs.csv")))
+    arms = {"chained", "chained+replan5mm", "chained+oracle-preop"}
+    assert {r["arm"] for r in rows} == arms and len(rows) == 9
+    for key in ("replan_every_mm", "replans", "max_replan_time_s", "oracle_preop"):
+        assert key in rows[0]
+    by = {(r["arm"], r["run"]): r for r in rows}
+    for i in map(str, range(3)):
+        assert len({by[(a, i)]["target_shift_dx_mm"] for a in arms}) == 1
+        assert len({by[(a, i)]["gain_error"] for a in arms}) == 1
+    assert all(int(by[("chained+replan5mm", i)]["replans"]) >= 1 for i in map(str, range(3)))
+    summary = json.loads((study / "summary.json").read_text())
+    assert set(summary["per_controller"]) == arms and summary["replan_every_mm"] == [0.0, 5.0]
+    times = summary["per_controller"]["chained+replan5mm"]["replan_time_s"]
+    assert 0 < times["p50"] <= times["p95"] <= times["max"]
+    assert summary["per_controller"]["chained"]["replan_time_s"] is None
+
+
+def test_the_old_replan_option_names_its_successor(cli, tmp_path):
+    proc = cli("montecarlo", "--scenario", ROOT / "data" / "scenarios" / "default.toml", "--runs", 2, "--replan",
+               "--out", tmp_path)
+    assert_one_line_error(proc, "--replan is now --oracle-preop")
+
+
+@pytest.mark.parametrize("extra, words", [(("--replan-every", "-5"), "--replan-every must be"),
+                                          (("--replan-every", "nan"), "--replan-every must be"),
+                                          (("--observe-every", "0"), "--observe-every must be > 0"),
+                                          (("--target-sigma", "-1"), "--target-sigma must be")])
+def test_bad_montecarlo_replanning_input(cli, tmp_path, extra, words):
+    proc = cli("montecarlo", "--scenario", ROOT / "data" / "scenarios" / "default.toml", "--runs", 2, *extra,
+               "--out", tmp_path)
+    assert_one_line_error(proc, words)
+    assert not (tmp_path / "summary.json").exists()

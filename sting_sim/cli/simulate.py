@@ -65,6 +65,7 @@ class ReplanOptions:
     every_mm: float = 0.0
     observe_every_mm: float = 5.0
     sigma_mm: float = 0.3
+    start_from: str = "tip"  # planner.replan.ReplanSettings.start_from
 
 
 def replan_options_from_args(args) -> ReplanOptions:
@@ -78,7 +79,8 @@ def replan_options_from_args(args) -> ReplanOptions:
     if args.observe_every <= 0:
         raise InputError(f"--observe-every must be > 0 mm, got {args.observe_every}")
     check_at_most("--target-sigma", args.target_sigma, MAX_NOISE_MM, "mm")
-    return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma)
+    return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma,
+                         getattr(args, "replan_start", "tip"))
 
 
 def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceField, shift) -> None:
@@ -197,7 +199,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     reference = PathReference(plan.path)
     setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
                        replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
-                       dist.seed)
+                       dist.seed, replanning.start_from)
     with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
         log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
     if stop.is_set():

@@ -94,8 +94,11 @@ def _add_cspace_outline(meshcat, field_):
         meshcat.SetLine(f"/cspace/{i}", _xz(x, y, DEPTH["cspace"]), 2.0, Rgba(1.0, 0.4, 0.8, 1))
 
 
-def write_recording(html_path, riskmap, field_, candidates, selected, log, probe_diameter_mm, window):
-    """Build the scene and the animation and save Meshcat's StaticHtml() atomically.
+def write_recording(html_path, riskmap, field_, candidates, selected, log, probe_diameter_mm, window,
+                    target_at=None):
+    """Build the scene and the animation and save Meshcat's StaticHtml() atomically. With on-line
+    replanning (log.replans), each replanned path appears at its replan time and fades once a
+    newer one supersedes it; `target_at(t) -> (x, y)` [mm], if given, moves the target marker.
 
     candidates: [(status, x, y)] in mm; selected: (x, y) of the selected path or None;
     log: a SimLog; window: (x0, x1, y0, y1) [mm] in the planner frame, shown whole and centred in the
@@ -115,7 +118,8 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
         if selected is not None:
             v, f = _ribbon(*selected, 0.8, DEPTH["selected"])
             meshcat.SetTriangleMesh("/selected", v, f, Rgba(0.0, 0.9, 1.0, 1))
-        _animate(meshcat, log, probe_diameter_mm)
+        _add_replans(meshcat, log.replans)
+        _animate(meshcat, log, probe_diameter_mm, target_at)
         x0, x1, y0, y1 = window
         # The camera stays on the world's X = Z = 0 line: Meshcat's orbit controls turn it towards the origin.
         meshcat.Set2dRenderMode(RigidTransform([0.0, CAMERA_DEPTH, 0.0]), x0, x1, y0, y1)
@@ -140,9 +144,39 @@ def _fit_window_to_pane(html, window):
     return html.replace("</body>", script + "</body>")
 
 
-def _animate(meshcat, log, probe_diameter_mm):
-    """The tip moves along the executed path; the inserted body appears behind it."""
+REPLAN_RGBA, SUPERSEDED_RGBA = Rgba(0.85, 0.1, 0.85, 1), Rgba(0.85, 0.1, 0.85, 0.25)
+
+
+def _add_replans(meshcat, replans):
+    """Each replanned path (sim.json "replans"), bright while it is followed, faded after; both
+    lines are made now and shown or hidden by the animation (see _animate)."""
+    from planner.curvature_path import CurvaturePath
+
+    for i, r in enumerate(x for x in replans if x["status"] == "replanned"):
+        smp = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"]), r["length"]).sample(1.0)
+        meshcat.SetLine(f"/replans/{i}/current", _xz(smp.x, smp.y, DEPTH["selected"] - 0.05), 3.0, REPLAN_RGBA)
+        meshcat.SetLine(f"/replans/{i}/superseded", _xz(smp.x, smp.y, DEPTH["selected"] - 0.05), 2.0,
+                        SUPERSEDED_RGBA)
+
+
+def _animate_replans(meshcat, replans):
+    times = [r["t"] / PLAYBACK_SPEEDUP for r in replans if r["status"] == "replanned"]
+    for i, t in enumerate(times):
+        nxt = times[i + 1] if i + 1 < len(times) else None
+        meshcat.SetProperty(f"/replans/{i}/current", "visible", False, 0.0)
+        meshcat.SetProperty(f"/replans/{i}/superseded", "visible", False, 0.0)
+        meshcat.SetProperty(f"/replans/{i}/current", "visible", True, t)
+        if nxt is not None:
+            meshcat.SetProperty(f"/replans/{i}/current", "visible", False, nxt)
+            meshcat.SetProperty(f"/replans/{i}/superseded", "visible", True, nxt)
+
+
+def _animate(meshcat, log, probe_diameter_mm, target_at=None):
+    """The tip moves along the executed path; the inserted body appears behind it; replanned
+    paths appear and fade; the target marker moves with `target_at(t)`."""
     meshcat.SetObject("/tip", Sphere(probe_diameter_mm / 2), Rgba(1.0, 0.15, 0.15, 1))
+    if target_at is not None:
+        meshcat.SetObject("/target", Sphere(1.0), Rgba(0.1, 0.2, 1.0, 1))
     bounds = np.linspace(0, len(log.t) - 1, BODY_SEGMENTS + 1).astype(int)
     for j in range(BODY_SEGMENTS):
         a, b = bounds[j], bounds[j + 1] + 1
@@ -151,6 +185,7 @@ def _animate(meshcat, log, probe_diameter_mm):
         v, f = _ribbon(log.x[a:b], log.y[a:b], probe_diameter_mm, DEPTH["body"])
         meshcat.SetTriangleMesh(f"/body/{j}", v, f, Rgba(1.0, 0.55, 0.1, 0.55))
     meshcat.StartRecording(FPS, False)
+    _animate_replans(meshcat, log.replans)
     duration = log.t[-1] / PLAYBACK_SPEEDUP
     for j in range(BODY_SEGMENTS):
         meshcat.SetProperty(f"/body/{j}", "visible", False, 0.0)
@@ -159,5 +194,8 @@ def _animate(meshcat, log, probe_diameter_mm):
         k = min(int(np.searchsorted(log.t, t * PLAYBACK_SPEEDUP)), len(log.t) - 1)
         X = RigidTransform([log.x[k], DEPTH["tip"], log.y[k]])
         meshcat.SetTransform("/tip", X, t)
+        if target_at is not None:
+            tx, ty = target_at(log.t[k])
+            meshcat.SetTransform("/target", RigidTransform([tx, DEPTH["tip"], ty]), t)
     meshcat.StopRecording()
     meshcat.PublishRecording()

@@ -132,6 +132,7 @@ class Replanner(LeafSystem):
         failed_at = estimate if outcome.path is None and full else (None if outcome.path is not None else st.failed_at)
         next_due = (np.floor(depth / every + 1e-9) + 1) * every
         record = {"t": float(t), "inserted_mm": depth, "reason": reason, "tip": list(tip),
+                  "start_from": setup.settings.start_from,
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
                   "predicted_end_error_mm": predicted}

@@ -217,8 +217,14 @@ def write_sim(run: SimRun, folder: Path, plan_name) -> None:
     config, log = run.config, run.log
     figures.tracking_figure(log, run.reference, run.probe, config.speed, folder / "tracking.png",
                             title=f"{make_law(config.controller, config.omega).name} controller")
+    target_at = None
+    if any(run.replanning.shift_mm) or run.replanning.every_mm > 0:
+        from planner.replan import TargetMotion
+
+        motion = TargetMotion(tuple(run.plan.target), run.replanning.shift_mm, run.plan.path.length)
+        target_at = lambda t: motion.position(t * config.speed)  # noqa: E731
     write_recording(folder / "recording.html", run.riskmap, run.field_, _candidate_lines(run.plan),
-                    run.plan.sampled_xy, log, run.probe.outer_diameter_mm, _window(run.plan, log))
+                    run.plan.sampled_xy, log, run.probe.outer_diameter_mm, _window(run.plan, log), target_at)
     atomic_write_json(folder / "sim.json", sim_record(plan_name, run.plan, log, run.metrics, run.probe, config,
                                                       run.dist, run.replanning))
 

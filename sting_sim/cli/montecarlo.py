@@ -47,7 +47,7 @@ def replan_arms(args) -> tuple[list[float], float, float]:
     """The --replan-every values (default [0]: the pre-operative plan), --observe-every and
     --target-sigma [mm], checked: finite and >= 0, imaging every > 0 mm."""
     everies = [0.0] if not getattr(args, "replan_every", None) else args.replan_every
-    observe = getattr(args, "observe_every", None) or 5.0
+    observe = 5.0 if getattr(args, "observe_every", None) is None else args.observe_every
     sigma = 0.3 if getattr(args, "target_sigma", None) is None else args.target_sigma
     for name, v in [("--replan-every", e) for e in everies] + [("--observe-every", observe),
                                                                ("--target-sigma", sigma)]:

@@ -3,7 +3,9 @@ intra-operative observations, when to replan and how. World frame of `planner.fr
 1/mm); insertion depth d [mm] is the length of probe inserted so far (speed x time).
 
 How a replan is made (`replan`): from the tip's estimated state (x, y, theta from the tracker,
-kappa = k_offset x offset from the encoder) to the latest target estimate. The remainder of the
+smoothed by `smoothed_progress` and `smoothed_tip`; kappa = k_offset x offset from the encoder),
+or with ReplanSettings.start_from = "reference" from the current path's state at the tip's
+progress, to the latest target estimate (`predict_target`). The remainder of the
 current path from its progress s0 (kappa(s0 + sigma), length S - s0) is re-aimed at a fan of
 arrival headings around the current arrival heading by minimum-norm Newton steps
 (planner.batch_optimize.polish_batch) from the tip's posture, evaluated exactly

@@ -147,6 +147,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: models/sting_4mm.toml)")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     _add_disturbance_options(p)
+    p.add_argument("--target-shift", metavar="DX,DY",
+                   help="brain shift [mm]: the target moves from its planned position by DX,DY, linearly with "
+                        "insertion depth (all of it at the planned length); scored against the moved target")
+    p.add_argument("--replan-every", type=float, default=0.0, metavar="MM",
+                   help="replan on line every MM of insertion, and at once when the predicted end error exceeds "
+                        "the control-error budget (default 0: the pre-operative plan)")
+    p.add_argument("--observe-every", type=float, default=5.0, metavar="MM",
+                   help="intra-operative imaging of the target every MM of insertion (default 5)")
+    p.add_argument("--target-sigma", type=float, default=0.3, metavar="MM",
+                   help="imaging noise std per axis [mm] (default 0.3, ultrasound-like)")
+    p.add_argument("--replan-start", choices=("tip", "reference"), default="tip",
+                   help="a replanned path starts at the tracked tip (default) or branches off the current path at "
+                        "the tip's progress, keeping the error integral")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
@@ -169,7 +182,18 @@ def build_parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=integer, default=1, metavar="J", help="local worker processes (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
-    p.add_argument("--replan", action="store_true", help="plan each run to its shifted target")
+    p.add_argument("--oracle-preop", action="store_true",
+                   help="add a reference arm per controller planned to each run's shifted target before insertion "
+                        "(perfect pre-operative knowledge of the shift)")
+    p.add_argument("--replan", action="store_true", help=argparse.SUPPRESS)  # renamed: a one-line error
+    p.add_argument("--replan-every", type=float, action="append", metavar="MM",
+                   help="on-line replanning every MM of insertion (0: the pre-operative plan); repeat for arms, "
+                        "all on the same draws (default 0)")
+    p.add_argument("--observe-every", type=float, metavar="MM", help="target imaging every MM of insertion (default 5)")
+    p.add_argument("--target-sigma", type=float, metavar="MM", help="target imaging noise std per axis (default 0.3)")
+    p.add_argument("--replan-start", choices=("tip", "reference"), default="tip",
+                   help="where a replanned path starts: the tracked tip (default) or the current path at the tip's "
+                        "progress")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),

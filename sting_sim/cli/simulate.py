@@ -240,8 +240,8 @@ def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
     print(f"  max |kappa| {m['max_abs_kappa']:.5f} /mm, max |dkappa/ds| {m['max_abs_dkappa_ds']:.5f} /mm^2, "
           f"bound violations {m['bound_violations']}")
     if m["replans"] or m["replans_kept"]:
-        print(f"  replanned {m['replans']} times ({m['replans_kept']} kept the path), "
-              f"longest replan {m['max_replan_time_s'] * 1e3:.1f} ms")
+        print(f"  replanned {m['replans']} times; {m['replans_kept']} more times no new path was feasible and "
+              f"the current one was kept; longest replan {m['max_replan_time_s'] * 1e3:.1f} ms")
     for name in ("sim.json", "tracking.png", "recording.html"):
         print(f"wrote {out / name}")
 

@@ -207,9 +207,10 @@ class _Rows:
 
 def _deform_batched(out: list[Candidate], rows: _Rows, query: PlanQuery, riskmap, field_) -> None:
     """The sting method's deformation of every candidate worth it, all at once (in place): order
-    4, then max_order from the order-4 result, as _deform does one by one; then rounds in which
-    a rescued neighbour in the fan is re-aimed at a candidate still infeasible (and deformed
-    from there when re-aiming alone does not make it feasible)."""
+    4, then max_order from the order-4 result, as _deform does one by one; then NEIGHBOUR_SWEEPS
+    rounds in which a rescued neighbour in the fan is re-aimed at a candidate still infeasible
+    (and deformed from there when re-aiming alone does not make it feasible); last, SLSQP for the
+    candidates Gauss-Newton brought below FINISH_MERIT of their start but not to feasibility."""
     todo = [i for i, c in enumerate(out) if _worth_deforming(c, query)]
     init = {i: out[i].path for i in todo}
     merit = {}

@@ -27,8 +27,8 @@ import numpy as np
 
 from planner.cspace import ClearanceField
 from planner.curvature_path import end_state_and_jacobian, polyval_rows, theta_coeffs
-from planner.optimize import BOUND_MARGIN
-from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD, wrap_angle
+from planner.optimize import BOUND_MARGIN, polish_batch
+from planner.spiral import wrap_angle
 
 NODES = 2  # Gauss-Legendre nodes per interval for the positions: ~1e-12 mm at 1 mm intervals
 _GL_T, _GL_W = np.polynomial.legendre.leggauss(NODES)
@@ -298,33 +298,3 @@ def _kkt_step(J, r, A, h, lam):
     except np.linalg.LinAlgError:
         sol = (np.linalg.pinv(K) @ rhs[..., None])[..., 0]
     return sol[:, :n]
-
-
-def polish_batch(starts, goals, coeffs, S, steps: int = 8):
-    """Minimum-norm Newton steps on the end-point equalities alone, for every row at once
-    (planner.optimize's polish, batched). Returns coeffs, S and which rows meet ACCEPT_*."""
-    coeffs, S = coeffs.copy(), S.copy()
-    n1 = coeffs.shape[1]
-    for _ in range(steps):
-        end, J = end_state_and_jacobian(starts[:, :3], coeffs, S)
-        r = end - goals
-        r[:, 2] = wrap_angle(r[:, 2])
-        met = (np.abs(r[:, :2]).max(axis=1) <= TOL_MM) & (np.abs(r[:, 2]) <= TOL_RAD) & (np.abs(r[:, 3]) <= TOL_KAPPA)
-        if met.all():
-            break
-        col = np.column_stack([S[:, None] ** -np.arange(1.0, n1), np.ones_like(S)])  # S^-k, as in the cubic solver
-        Jc = J * col[:, None, :]
-        with np.errstate(all="ignore"):
-            try:
-                y = np.linalg.solve(Jc @ np.swapaxes(Jc, 1, 2), -r[..., None])
-            except np.linalg.LinAlgError:
-                y = np.linalg.pinv(Jc @ np.swapaxes(Jc, 1, 2)) @ -r[..., None]
-            dq = (np.swapaxes(Jc, 1, 2) @ y)[..., 0] * col
-        dq[met] = 0.0
-        coeffs[:, 1:] += dq[:, :-1]
-        S += dq[:, -1]
-    end, _ = end_state_and_jacobian(starts[:, :3], coeffs, S)
-    r = end - goals
-    ok = ((np.abs(r[:, :2]).max(axis=1) <= ACCEPT_MM) & (np.abs(wrap_angle(r[:, 2])) <= ACCEPT_RAD)
-          & (np.abs(r[:, 3]) <= ACCEPT_KAPPA) & (S > 0))
-    return coeffs, S, ok

@@ -15,12 +15,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from planner.batch_optimize import BatchProblem, optimize_batch, polish_batch
+from planner.batch_optimize import BatchProblem, optimize_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, curvature_bounds_batch, sample_batch
 from planner.names import COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
-from planner.optimize import Goal, optimize_path, retarget
+from planner.optimize import Goal, optimize_path, polish_batch, retarget
 from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
 

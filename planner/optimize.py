@@ -158,7 +158,7 @@ def optimize_path(goal: Goal, init: CurvaturePath, order: int, cost, *, constrai
         sol = minimize(objective, z0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints,
                        options={"maxiter": max_iter, "ftol": 1e-9})
     coeffs, S = unpack(sol.x)
-    coeffs, S, end_ok = _polish(start, target, coeffs, S)
+    coeffs, S, end_ok = _polish_one(start, target, coeffs, S)
     path = CurvaturePath(tuple(start[:3]), coeffs, S)
     success = bool(sol.success) and end_ok and np.all(np.isfinite(coeffs))
     message = "converged" if success else (sol.message if not sol.success else "end point not met after polish")
@@ -170,24 +170,43 @@ def retarget(path: CurvaturePath, goal: Goal) -> CurvaturePath | None:
     """The same-order path nearest to `path` (minimum-norm Newton steps) that meets `goal`'s end
     postures, or None if that fails: a warm start from a neighbouring fan candidate."""
     start, target = np.asarray(goal.start, float), np.asarray(goal.goal, float)
-    coeffs, S, ok = _polish(start, target, np.asarray(path.coeffs, float), path.length)
-    return CurvaturePath(tuple(start[:3]), coeffs, S) if ok and S > 0 else None
+    coeffs, S, ok = _polish_one(start, target, np.asarray(path.coeffs, float), path.length)
+    return CurvaturePath(tuple(start[:3]), coeffs, S) if ok else None
 
 
-def _polish(start, target, coeffs, S, steps=8):
-    """Minimum-norm Newton steps on the end-point equalities alone (SLSQP meets them to ~1e-8)."""
-    coeffs = coeffs.copy()
+def _polish_one(start, target, coeffs, S):
+    """polish_batch for one path: (coeffs, S, met)."""
+    c, S_, ok = polish_batch(start[None], target[None], np.asarray(coeffs, float)[None], np.array([float(S)]))
+    return c[0], float(S_[0]), bool(ok[0])
+
+
+def polish_batch(starts, goals, coeffs, S, steps: int = 8):
+    """Minimum-norm Newton steps on the end-point equalities alone, for every row at once
+    (starts (B, 4), goals (B, 4), coeffs (B, n+1), S (B,) [mm]; S^-k column scaling as in the
+    cubic solver). Returns coeffs, S and which rows meet ACCEPT_* with S > 0. SLSQP meets the
+    equalities only to ~1e-8, and a re-aimed neighbour not at all: this brings both to 1e-9."""
+    coeffs, S = coeffs.copy(), S.copy()
+    n1 = coeffs.shape[1]
     for _ in range(steps):
-        end, J = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
-        r = end[0] - target
-        r[2] = wrap_angle(r[2])
-        if np.abs(r[:2]).max() <= TOL_MM and abs(r[2]) <= TOL_RAD and abs(r[3]) <= TOL_KAPPA:
-            return coeffs, S, True
-        col = np.append(S ** -np.arange(1.0, len(coeffs)), 1.0)  # scale c_k by S^-k, as in the cubic solver
-        dq = np.linalg.lstsq(J[0] * col, -r, rcond=None)[0]
-        coeffs[1:] += dq[:-1] * col[:-1]
-        S += dq[-1]
-    end, _ = end_state_and_jacobian(start[None, :3], coeffs[None], np.array([S]))
-    r = end[0] - target
-    ok = np.abs(r[:2]).max() <= ACCEPT_MM and abs(wrap_angle(r[2])) <= ACCEPT_RAD and abs(r[3]) <= ACCEPT_KAPPA
-    return coeffs, S, bool(ok)
+        end, J = end_state_and_jacobian(starts[:, :3], coeffs, S)
+        r = end - goals
+        r[:, 2] = wrap_angle(r[:, 2])
+        met = (np.abs(r[:, :2]).max(axis=1) <= TOL_MM) & (np.abs(r[:, 2]) <= TOL_RAD) & (np.abs(r[:, 3]) <= TOL_KAPPA)
+        if met.all():
+            break
+        col = np.column_stack([S[:, None] ** -np.arange(1.0, n1), np.ones_like(S)])  # S^-k, as in the cubic solver
+        Jc = J * col[:, None, :]
+        with np.errstate(all="ignore"):
+            try:
+                y = np.linalg.solve(Jc @ np.swapaxes(Jc, 1, 2), -r[..., None])
+            except np.linalg.LinAlgError:
+                y = np.linalg.pinv(Jc @ np.swapaxes(Jc, 1, 2)) @ -r[..., None]
+            dq = (np.swapaxes(Jc, 1, 2) @ y)[..., 0] * col
+        dq[met] = 0.0
+        coeffs[:, 1:] += dq[:, :-1]
+        S += dq[:, -1]
+    end, _ = end_state_and_jacobian(starts[:, :3], coeffs, S)
+    r = end - goals
+    ok = ((np.abs(r[:, :2]).max(axis=1) <= ACCEPT_MM) & (np.abs(wrap_angle(r[:, 2])) <= ACCEPT_RAD)
+          & (np.abs(r[:, 3]) <= ACCEPT_KAPPA) & (S > 0))
+    return coeffs, S, ok

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from planner import plan
-from planner.batch_optimize import BatchProblem, _Residuals, _Scaling, polish_batch
+from planner.batch_optimize import BatchProblem, _Residuals, _Scaling
+from planner.optimize import polish_batch
 from planner.curvature_path import CurvaturePath
 from tests.test_planner import QUERY, WS
 from tests.test_spiral import integrate_dop853

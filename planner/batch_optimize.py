@@ -26,11 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.cspace import ClearanceField
-from planner.curvature_path import end_state_and_jacobian, polyval_rows, theta_coeffs
+from planner.curvature_path import end_state_and_jacobian, theta_coeffs
 from planner.optimize import BOUND_MARGIN, polish_batch
 from planner.spiral import wrap_angle
 
-NODES = 2  # Gauss-Legendre nodes per interval for the positions: ~1e-12 mm at 1 mm intervals
+NODES = 1  # midpoint rule per 1 mm interval: positions within ~1e-4 mm over 100 mm at kappa 0.0065 /mm
 _GL_T, _GL_W = np.polynomial.legendre.leggauss(NODES)
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
@@ -180,6 +180,8 @@ class _Residuals:
         n = scale.to_p.shape[1] - 1
         k1 = np.arange(2, n + 2)  # k + 1 for k = 1 .. n
         self.node_pow = (self.node_u[:, None] ** k1 / k1).reshape(n_intervals, NODES, n).astype(complex)
+        # theta(S u) = sum_k (th_k S^k) u^k at the nodes and then the trapezoid points: one product
+        self.u_pow = np.concatenate([self.node_u, self.u])[None, :] ** np.arange(n + 2)[:, None]
         self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
         self.row_scale = np.column_stack([1 / scale.L, 1 / scale.L, np.ones_like(scale.L), scale.L])
 
@@ -187,7 +189,7 @@ class _Residuals:
         """int short^2 ds (trapezoid) of every row at z: the normalisation of its residuals."""
         rows = np.arange(len(z))
         coeffs, S = self.scale.from_z(z, self.p.starts[:, 3])
-        r_pen, _, _ = self._penetration(rows, coeffs, S)
+        r_pen, _ = self._penetration(rows, coeffs, S, np.empty((len(z), len(self.u), coeffs.shape[1])))
         return np.einsum("br,br->b", r_pen, r_pen)
 
     def project(self, z, rows, steps: int = PROJECTION_STEPS):
@@ -215,11 +217,14 @@ class _Residuals:
         """The state of problems `rows` at their variables z (len(rows), n+1)."""
         to_p = self.scale.to_p[rows]
         coeffs, S = self.scale.from_z(z, self.p.starts[rows, 3], rows)
-        r_pen, J_pen, short = self._penetration(rows, coeffs, S)
-        r_hinge, J_hinge = self._hinges(coeffs, S)
+        n_pen = len(self.u)
+        J = np.empty((len(rows), n_pen + 2 * len(CHECK_POINTS), coeffs.shape[1]))
+        r_pen, short = self._penetration(rows, coeffs, S, J[:, :n_pen])
+        r_hinge = self._hinges(coeffs, S, J[:, n_pen:])
         norm = np.sqrt(self.cost0[rows])
         r = np.concatenate([r_pen / norm[:, None], r_hinge], axis=1)
-        J = np.concatenate([J_pen / norm[:, None, None], J_hinge], axis=1) * to_p[:, None, :]
+        J[:, :n_pen] /= norm[:, None, None]
+        J *= to_p[:, None, :]
         h, A = self._end(rows, coeffs, S)
         merit = (r * r).sum(axis=1) + EQUALITY_WEIGHT * (h * h).sum(axis=1)
         worst_short, worst_hinge = short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT)
@@ -228,14 +233,15 @@ class _Residuals:
         near = (worst_short <= self.p.margin_mm) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
         return _State(r, J, h, A, merit, done, near)
 
-    def _penetration(self, rows, coeffs, S):
-        """r_j = sqrt(S w_j) short_j at the trapezoid points, dr/dp (B, M+1, n+1) and short.
+    def _penetration(self, rows, coeffs, S, J):
+        """r_j = sqrt(S w_j) short_j at the trapezoid points and short; dr/dp written into J (B, M+1, n+1).
         Positions as complex numbers x + i y = int exp(i theta) ds, one cumulative sum for both."""
         B, n1 = coeffs.shape
         u = self.u
-        s_nodes = S[:, None] * self.node_u  # (B, 3M), node_u = u_i + h (t_q + 1) / 2 per interval
         th_poly = theta_coeffs(self.p.starts[rows, 2], coeffs)
-        e = np.exp(1j * polyval_rows(th_poly, s_nodes)) * (S[:, None] * self.node_w)  # exp(i theta) ds
+        trig = np.exp(1j * ((th_poly * S[:, None] ** np.arange(n1 + 1)) @ self.u_pow))
+        n_nodes = len(self.node_u)
+        e = trig[:, :n_nodes] * (S[:, None] * self.node_w)  # exp(i theta) ds at the nodes
         zero = np.zeros((B, 1), complex)
         xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
             [zero, np.cumsum(e.reshape(B, -1, NODES).sum(axis=2), axis=1)], axis=1)
@@ -246,20 +252,22 @@ class _Residuals:
         dxy_dc[0] = 0.0
         np.cumsum(per_interval, axis=0, out=dxy_dc[1:])
         dxy_dc = dxy_dc.transpose(1, 0, 2) * (1j * S[:, None] ** np.arange(2, n1 + 1))[:, None, :]
-        dxy_dS = u * np.exp(1j * polyval_rows(th_poly, S[:, None] * u))  # d s_j / d S = u_j: along the path
-        sd, gx, gy = self.p.field.grid.bilinear_with_gradient(self.p.field.signed_mm, xy.real, xy.imag)
+        dxy_dS = u * trig[:, n_nodes:]  # d s_j / d S = u_j: along the path
+        sd, gx, gy = self.p.field.signed_with_gradient(xy.real, xy.imag)
         short = np.maximum(0.0, self.p.field.clearance_mm + self.p.margin_mm - sd)
         root = np.sqrt(S[:, None] * self.omega)  # sqrt(S w_j)
         g = np.where(short > 0, gx - 1j * gy, 0.0) * root  # conj(grad) so that Re(g dxy) = grad . dxy
-        J = np.empty((B, len(u), n1))
         J[..., :-1] = -(g[..., None] * dxy_dc).real
         J[..., -1] = -(g * dxy_dS).real + short * np.sqrt(self.omega) / (2 * np.sqrt(S[:, None]))
-        return root * short, J, short
+        return root * short, short
 
-    def _hinges(self, coeffs, S):
-        """sqrt(rho) max(0, |kappa| / lim - 1) and the same for kappa' at the check points, with
-        their Jacobians: kappa(S u) = sum_k c_k S^k u^k is one product with u's Vandermonde."""
+    def _hinges(self, coeffs, S, J):
+        """sqrt(rho) max(0, |kappa| / lim - 1) and the same for kappa' at the check points; their
+        Jacobian written into J (B, 2 x 41, n+1). kappa(S u) = sum_k c_k S^k u^k is one product
+        with u's Vandermonde; d kappa / d c_k = (S u)^k, d kappa / d S = u kappa'; d kappa' / d c_k
+        = k (S u)^(k-1), d kappa' / d S = u kappa''."""
         B, n1 = coeffs.shape
+        m = len(CHECK_POINTS)
         V = self.vander[:, :n1]  # u^k, (41, n+1)
         S_pow = S[:, None] ** np.arange(n1)
         a = coeffs * S_pow  # kappa(S u) = V a
@@ -267,17 +275,17 @@ class _Residuals:
         kap = a @ V.T
         dkap = (a[:, 1:] * k[1:] / S[:, None]) @ V[:, : n1 - 1].T  # kappa'(S u)
         ddkap = (a[:, 2:] * (k[2:] * k[1:-1]) / S[:, None] ** 2) @ V[:, : n1 - 2].T if n1 > 2 else 0 * kap
-        # d kappa / d c_k = (S u)^k, d kappa / d S = u kappa'; likewise for kappa'
-        dkap_dp = np.concatenate([(S_pow[:, None, 1:] * V[None, :, 1:]), (CHECK_POINTS * dkap)[..., None]], axis=2)
-        # d kappa' / d c_k = k (S u)^(k-1): 1 for c_1, then k S^(k-1) u^(k-1)
-        ddkap_dc = k[1:] * (S_pow[:, None, :-1] * V[None, :, :-1])
-        ddkap_dp = np.concatenate([ddkap_dc, (CHECK_POINTS * ddkap)[..., None]], axis=2)
-        value = np.concatenate([kap / (BOUND_MARGIN * self.p.kappa_max), dkap / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)
-        jac = np.concatenate([dkap_dp / (BOUND_MARGIN * self.p.kappa_max),
-                              ddkap_dp / (BOUND_MARGIN * self.p.dkappa_max)], axis=1)
+        lim_kappa, lim_dkappa = BOUND_MARGIN * self.p.kappa_max, BOUND_MARGIN * self.p.dkappa_max
+        value = np.concatenate([kap / lim_kappa, dkap / lim_dkappa], axis=1)
         over = np.abs(value) > 1
         rho = np.sqrt(HINGE_WEIGHT)
-        return rho * np.where(over, np.abs(value) - 1, 0.0), rho * np.where(over, np.sign(value), 0.0)[..., None] * jac
+        w = rho * np.where(over, np.sign(value), 0.0)  # d residual / d value
+        w_kappa, w_dkappa = w[:, :m] / lim_kappa, w[:, m:] / lim_dkappa
+        J[:, :m, :-1] = w_kappa[..., None] * S_pow[:, None, 1:] * V[None, :, 1:]
+        J[:, :m, -1] = w_kappa * CHECK_POINTS * dkap
+        J[:, m:, :-1] = w_dkappa[..., None] * k[1:] * S_pow[:, None, :-1] * V[None, :, :-1]
+        J[:, m:, -1] = w_dkappa * CHECK_POINTS * ddkap
+        return rho * np.where(over, np.abs(value) - 1, 0.0)
 
 
 def _kkt_step(J, r, A, h, lam):

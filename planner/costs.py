@@ -73,6 +73,6 @@ class PenetrationCost:
     name: str = "penetration"
 
     def integrand(self, x, y):
-        sd, gx, gy = self.field.grid.bilinear_with_gradient(self.field.signed_mm, x, y)
+        sd, gx, gy = self.field.signed_with_gradient(x, y)
         short = np.maximum(0.0, self.field.clearance_mm + self.margin_mm - sd)
         return short**2, -2 * short * gx, -2 * short * gy

@@ -13,13 +13,14 @@ centre (an OpenCV dilation with a disk; tests check it against the EDT threshold
 import math
 import numbers
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from planner.errors import InputError
-from planner.frame import Grid
+from planner.frame import Grid, bilinear_cells
 from planner.limits import MAX_CLEARANCE_PX
 from planner.riskmap import RiskMap
 
@@ -41,6 +42,15 @@ class ClearanceField:
     def signed_distance_at(self, x, y) -> np.ndarray:
         """Distance to Avoid outside it, minus the penetration depth inside it [mm]."""
         return self.grid.sample_bilinear(self.signed_mm, x, y)
+
+    def signed_with_gradient(self, x, y):
+        """The bilinear signed distance [mm] at world points (x, y) [mm] and its exact gradient
+        (d/dx, d/dy), from a coefficient table built on first use (for optimisers)."""
+        return self.grid.bilinear_cells_with_gradient(self._signed_cells, x, y)
+
+    @cached_property
+    def _signed_cells(self) -> np.ndarray:
+        return bilinear_cells(self.signed_mm)
 
 
 def ball_kernel(radius_px: float, ndim: int) -> np.ndarray:

@@ -61,22 +61,31 @@ class Grid:
         """Bilinear interpolant of a per-pixel-centre `field` at world (x, y) [mm] and its exact
         gradient (d/dx, d/dy per mm), so that an optimiser sees one consistent function.
         Points beyond the outer pixel centres are clamped to them (zero outward gradient)."""
+        return self.bilinear_cells_with_gradient(bilinear_cells(field), x, y)
+
+    def bilinear_cells_with_gradient(self, cells: np.ndarray, x, y):
+        """bilinear_with_gradient from the field's `bilinear_cells` table, for a field sampled
+        many times: one gather of four coefficients per point."""
         h = self.mm_per_px
         rows, cols = self.shape
         u = np.clip(np.asarray(x, float) / h - 0.5, 0.0, cols - 1.0)  # column coordinate
         v = np.clip(rows - 0.5 - np.asarray(y, float) / h, 0.0, rows - 1.0)  # row coordinate
-        c0 = np.minimum(u.astype(int), cols - 2)
-        r0 = np.minimum(v.astype(int), rows - 2)
+        c0 = np.minimum(u.astype(np.intp), cols - 2)
+        r0 = np.minimum(v.astype(np.intp), rows - 2)
         fu, fv = u - c0, v - r0
-        f00, f01 = field[r0, c0], field[r0, c0 + 1]
-        f10, f11 = field[r0 + 1, c0], field[r0 + 1, c0 + 1]
-        top = f00 + fu * (f01 - f00)
-        bottom = f10 + fu * (f11 - f10)
-        value = top + fv * (bottom - top)
-        d_du = (f01 - f00) * (1 - fv) + (f11 - f10) * fv
-        d_dv = bottom - top
-        return value, d_du / h, -d_dv / h  # row index grows downwards, y upwards
+        k = cells.reshape(-1, 4).take(r0 * (cols - 1) + c0, axis=0)  # one gather of a cell's four
+        a, b, c, d = k[..., 0], k[..., 1], k[..., 2], k[..., 3]
+        d_du = b + d * fv
+        return a + fu * d_du + c * fv, d_du / h, -(c + d * fu) / h  # row index grows downwards, y upwards
 
     def extent_mm(self) -> tuple[float, float, float, float]:
         """(left, right, bottom, top) in mm, for matplotlib's imshow(extent=...)."""
         return (0.0, self.width_mm, 0.0, self.height_mm)
+
+
+def bilinear_cells(field: np.ndarray) -> np.ndarray:
+    """(rows-1, cols-1, 4) coefficients (a, b, c, d) of the bilinear interpolant of a
+    per-pixel-centre `field` in each cell between four centres: f = a + b fu + c fv + d fu fv,
+    fu along columns and fv along rows, both 0..1 from the cell's top-left centre."""
+    f00, f01, f10, f11 = field[:-1, :-1], field[:-1, 1:], field[1:, :-1], field[1:, 1:]
+    return np.stack([f00, f01 - f00, f10 - f00, f11 - f10 - f01 + f00], axis=-1)  # contiguous

@@ -30,8 +30,6 @@ from planner.curvature_path import end_state_and_jacobian, theta_coeffs
 from planner.optimize import BOUND_MARGIN, polish_batch
 from planner.spiral import wrap_angle
 
-NODES = 1  # midpoint rule per 1 mm interval: positions within ~1e-4 mm over 100 mm at kappa 0.0065 /mm
-_GL_T, _GL_W = np.polynomial.legendre.leggauss(NODES)
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
 MAX_ITER = 24
@@ -175,13 +173,14 @@ class _Residuals:
         self.omega = np.full(n_intervals + 1, self.h_u)
         self.omega[[0, -1]] /= 2
         self.cost0 = np.ones(len(problem.starts))
-        self.node_u = (self.u[:-1, None] + self.h_u * (_GL_T + 1) / 2).ravel()  # NODES per interval
-        self.node_w = np.tile(self.h_u / 2 * _GL_W, n_intervals)
+        # positions by the midpoint rule per interval: within ~1e-4 mm over 100 mm at 1 mm
+        # intervals and kappa 0.0065 /mm (the exact 0.25 mm re-check decides feasibility)
+        self.mid_u = self.u[:-1] + self.h_u / 2
         n = scale.to_p.shape[1] - 1
         k1 = np.arange(2, n + 2)  # k + 1 for k = 1 .. n
-        self.node_pow = (self.node_u[:, None] ** k1 / k1).reshape(n_intervals, NODES, n).astype(complex)
-        # theta(S u) = sum_k (th_k S^k) u^k at the nodes and then the trapezoid points: one product
-        self.u_pow = np.concatenate([self.node_u, self.u])[None, :] ** np.arange(n + 2)[:, None]
+        self.mid_pow = self.mid_u[:, None] ** k1 / k1  # d theta / d c_k at the midpoints, / S^(k+1)
+        # theta(S u) = sum_k (th_k S^k) u^k at the midpoints and then the trapezoid points: one product
+        self.u_pow = np.concatenate([self.mid_u, self.u])[None, :] ** np.arange(n + 2)[:, None]
         self.vander = CHECK_POINTS[:, None] ** np.arange(n + 1)
         self.row_scale = np.column_stack([1 / scale.L, 1 / scale.L, np.ones_like(scale.L), scale.L])
 
@@ -200,8 +199,10 @@ class _Residuals:
             coeffs, S = self.scale.from_z(z, self.p.starts[rows, 3], rows)
             h, A = self._end(rows, coeffs, S)
             with np.errstate(all="ignore"):
-                y = np.linalg.solve(A @ np.swapaxes(A, 1, 2), -h[..., None])
-            step = (np.swapaxes(A, 1, 2) @ y)[..., 0]
+                try:
+                    step = (np.swapaxes(A, 1, 2) @ np.linalg.solve(A @ np.swapaxes(A, 1, 2), -h[..., None]))[..., 0]
+                except np.linalg.LinAlgError:  # a row whose end point no longer moves with z
+                    step = (np.linalg.pinv(A) @ -h[..., None])[..., 0]
             z = z + np.where(np.isfinite(step), step, 0.0)
         return z
 
@@ -237,28 +238,30 @@ class _Residuals:
         """r_j = sqrt(S w_j) short_j at the trapezoid points and short; dr/dp written into J (B, M+1, n+1).
         Positions as complex numbers x + i y = int exp(i theta) ds, one cumulative sum for both."""
         B, n1 = coeffs.shape
-        u = self.u
+        M = len(self.mid_u)
         th_poly = theta_coeffs(self.p.starts[rows, 2], coeffs)
-        trig = np.exp(1j * ((th_poly * S[:, None] ** np.arange(n1 + 1)) @ self.u_pow))
-        n_nodes = len(self.node_u)
-        e = trig[:, :n_nodes] * (S[:, None] * self.node_w)  # exp(i theta) ds at the nodes
-        zero = np.zeros((B, 1), complex)
-        xy = self.p.starts[rows, 0:1] + 1j * self.p.starts[rows, 1:2] + np.concatenate(
-            [zero, np.cumsum(e.reshape(B, -1, NODES).sum(axis=2), axis=1)], axis=1)
-        # d theta / d c_k = s^(k+1) / (k+1) = S^(k+1) u^(k+1) / (k+1) at the nodes, and point j
-        # integrates the nodes before it: a product with the u table per interval, then a cumulative sum
-        per_interval = np.matmul(e.reshape(B, -1, NODES).transpose(1, 0, 2), self.node_pow)  # (M, B, n)
-        dxy_dc = np.empty((len(u), B, n1 - 1), complex)
-        dxy_dc[0] = 0.0
-        np.cumsum(per_interval, axis=0, out=dxy_dc[1:])
-        dxy_dc = dxy_dc.transpose(1, 0, 2) * (1j * S[:, None] ** np.arange(2, n1 + 1))[:, None, :]
-        dxy_dS = u * trig[:, n_nodes:]  # d s_j / d S = u_j: along the path
+        trig = np.exp(1j * ((th_poly * S[:, None] ** np.arange(n1 + 1)) @ self.u_pow))  # midpoints, then points
+        e = trig[:, :M] * (S * self.h_u)[:, None]  # exp(i theta) ds per interval
+        xy = np.empty((B, M + 1), complex)
+        xy[:, 0] = 0.0
+        np.cumsum(e, axis=1, out=xy[:, 1:])
+        xy += (self.p.starts[rows, 0] + 1j * self.p.starts[rows, 1])[:, None]
         sd, gx, gy = self.p.field.signed_with_gradient(xy.real, xy.imag)
         short = np.maximum(0.0, self.p.field.clearance_mm + self.p.margin_mm - sd)
         root = np.sqrt(S[:, None] * self.omega)  # sqrt(S w_j)
-        g = np.where(short > 0, gx - 1j * gy, 0.0) * root  # conj(grad) so that Re(g dxy) = grad . dxy
-        J[..., :-1] = -(g[..., None] * dxy_dc).real
-        J[..., -1] = -(g * dxy_dS).real + short * np.sqrt(self.omega) / (2 * np.sqrt(S[:, None]))
+        J[...] = 0.0
+        b, j = np.nonzero(short > 0)  # only points short of the clearance have a gradient
+        if len(b):
+            hit = np.unique(b)
+            # d theta / d c_k = S^(k+1) u^(k+1) / (k+1) at the midpoints, and point j integrates
+            # the intervals before it: one cumulative sum of the per-interval derivatives
+            dxy_dc = np.zeros((B, M + 1, n1 - 1), complex)
+            dxy_dc[hit, 1:] = np.cumsum(e[hit, :, None] * self.mid_pow, axis=1)
+            dxy_dc_bj = dxy_dc[b, j] * (1j * S[b, None] ** np.arange(2, n1 + 1))
+            g = (gx[b, j] - 1j * gy[b, j]) * root[b, j]  # conj(grad) so that Re(g dxy) = grad . dxy
+            J[b, j, :-1] = -(g[:, None] * dxy_dc_bj).real
+            # d s_j / d S = u_j: along the path; and d sqrt(S w_j) / d S
+            J[b, j, -1] = -(g * self.u[j] * trig[b, M + j]).real + short[b, j] * np.sqrt(self.omega[j] / S[b]) / 2
         return root * short, short
 
     def _hinges(self, coeffs, S, J):

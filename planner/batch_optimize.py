@@ -77,7 +77,6 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
     trapezoid points, no bound exceeded) is polished and offered to it, and stops there if
     accepted (the residuals' own tolerances are stricter than the check)."""
     B = len(problem.starts)
-    max_iter = max_iter or (ORDER4_MAX_ITER if order == 4 else MAX_ITER)
     coeffs0 = np.zeros((B, order + 1))
     coeffs0[:, : init_coeffs.shape[1]] = init_coeffs
     coeffs0[:, 0] = problem.starts[:, 3]
@@ -86,9 +85,31 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
     n_intervals = max(16, int(np.ceil(init_length.max() / spacing_mm)))
     model = _Residuals(problem, scale, n_intervals)
     z = scale.to_z(coeffs0, init_length)
-    everyone = np.arange(B)
     model.cost0 = np.maximum(model.penetration_cost(z), 1e-12)
-    state = model.evaluate(z, everyone)
+
+    def offer(rows, z_rows):  # the caller's check sees coefficients and lengths
+        return accept(rows, *scale.from_z(z_rows, problem.starts[rows, 3], rows))
+
+    z, state, nit = iterate(model, z, max_iter or (ORDER4_MAX_ITER if order == 4 else MAX_ITER),
+                            project=order > 4, accept=offer if accept is not None else None)
+    coeffs, S = scale.from_z(z, problem.starts[:, 3])
+    coeffs, S, polished = polish_batch(problem.starts, problem.goals, coeffs, S)
+    success = polished & np.isfinite(coeffs).all(axis=1)
+    return BatchOutcome(success, state.done.copy(), coeffs, S, nit, state.merit.copy())
+
+
+def iterate(model, z, max_iter: int, project: bool, accept=None):
+    """The Levenberg-Marquardt SQP loop over a batch, whatever the path model (2-D or 3-D).
+
+    `model` gives evaluate(z, rows) -> _State, project(z, rows) -> z (back onto the end-point
+    equalities: the step's second-order correction), polish(z, rows) -> (z, ok) and S_COLUMN
+    (the index of S / L in z, clipped to S_BOUNDS). A row stops when done, when its damping
+    exceeds 1e8, when its merit fell less than STALL_GAIN over STALL_WINDOW iterations, or when
+    `accept(rows, z) -> bool mask` accepts its polished z (offered once its residuals say it
+    is near feasible). Returns z, the state at z, and iterations per row."""
+    B = len(z)
+    z = z.copy()
+    state = model.evaluate(z, np.arange(B))
     lam = np.full(B, 1e-3)
     nit = np.zeros(B, int)
     best = state.merit.copy()  # merit at the last check of progress
@@ -99,9 +120,9 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
             break
         current = state.rows(rows)
         trial_z = z[rows] + _kkt_step(current.J, current.r, current.A, current.h, lam[rows])
-        if order > 4:
+        if project:
             trial_z = model.project(trial_z, rows)
-        trial_z[:, -1] = np.clip(trial_z[:, -1], *S_BOUNDS)
+        trial_z[:, model.S_COLUMN] = np.clip(trial_z[:, model.S_COLUMN], *S_BOUNDS)
         trial = model.evaluate(trial_z, rows)
         better = trial.merit < current.merit
         z[rows[better]] = trial_z[better]
@@ -111,18 +132,14 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
         active &= ~state.done & (lam < 1e8)
         if accept is not None and (active & state.near).any():
             rows = np.flatnonzero(active & state.near)
-            coeffs, S, ok = polish_batch(problem.starts[rows], problem.goals[rows],
-                                         *scale.from_z(z[rows], problem.starts[rows, 3], rows))
-            good = ok & accept(rows, coeffs, S)
-            z[rows[good]] = scale.to_z(coeffs[good], S[good], rows[good])
+            polished, ok = model.polish(z[rows], rows)
+            good = ok & accept(rows, polished)
+            z[rows[good]] = polished[good]
             active[rows[good]] = False
         if (it + 1) % STALL_WINDOW == 0:  # drop rows that gained less than STALL_GAIN over the window
             active &= state.merit < (1 - STALL_GAIN) * best
             best = state.merit.copy()
-    coeffs, S = scale.from_z(z, problem.starts[:, 3])
-    coeffs, S, polished = polish_batch(problem.starts, problem.goals, coeffs, S)
-    success = polished & np.isfinite(coeffs).all(axis=1)
-    return BatchOutcome(success, state.done.copy(), coeffs, S, nit, state.merit.copy())
+    return z, state, nit
 
 
 class _Scaling:
@@ -163,8 +180,28 @@ class _State:
             getattr(self, name)[index] = getattr(other, name)
 
 
+def make_state(r, J, h, A, worst_short, worst_hinge, margin_mm: float) -> _State:
+    """The state of a batch from its residuals (see _State), the deepest shortfall of the
+    clearance with margin [mm] and the largest bound excess (relative) per row."""
+    merit = (r * r).sum(axis=1) + EQUALITY_WEIGHT * (h * h).sum(axis=1)
+    small_h = np.abs(h).max(axis=1) <= 1e-7
+    done = (worst_short <= DONE_SHORT_FRACTION * margin_mm) & (worst_hinge <= DONE_HINGE_EXCESS) & small_h
+    near = (worst_short <= margin_mm) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
+    return _State(r, J, h, A, merit, done, near)
+
+
+def hinge_residuals(ratio):
+    """sqrt(rho) max(0, |v| - 1) of bound ratios v = value / limit (B, m) (a squared hinge on
+    each bound in the least-squares merit) and its derivative d residual / d v."""
+    over = np.abs(ratio) > 1
+    rho = np.sqrt(HINGE_WEIGHT)
+    return rho * np.where(over, np.abs(ratio) - 1, 0.0), rho * np.where(over, np.sign(ratio), 0.0)
+
+
 class _Residuals:
     """The batch's residuals and Jacobians at z (see the module docstring)."""
+
+    S_COLUMN = -1
 
     def __init__(self, problem: BatchProblem, scale: _Scaling, n_intervals: int):
         self.p, self.scale = problem, scale
@@ -206,6 +243,12 @@ class _Residuals:
             z = z + np.where(np.isfinite(step), step, 0.0)
         return z
 
+    def polish(self, z, rows):
+        """z of `rows` with the end point met to 1e-9 (planner.optimize.polish_batch), and which rows met it."""
+        starts = self.p.starts[rows]
+        coeffs, S, ok = polish_batch(starts, self.p.goals[rows], *self.scale.from_z(z, starts[:, 3], rows))
+        return self.scale.to_z(coeffs, S, rows), ok
+
     def _end(self, rows, coeffs, S):
         """The scaled end-point residual h (B, 4) and its Jacobian in z (B, 4, n+1)."""
         end, J_end = end_state_and_jacobian(self.p.starts[rows, :3], coeffs, S)
@@ -227,12 +270,8 @@ class _Residuals:
         J[:, :n_pen] /= norm[:, None, None]
         J *= to_p[:, None, :]
         h, A = self._end(rows, coeffs, S)
-        merit = (r * r).sum(axis=1) + EQUALITY_WEIGHT * (h * h).sum(axis=1)
-        worst_short, worst_hinge = short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT)
-        small_h = np.abs(h).max(axis=1) <= 1e-7
-        done = (worst_short <= DONE_SHORT_FRACTION * self.p.margin_mm) & (worst_hinge <= DONE_HINGE_EXCESS) & small_h
-        near = (worst_short <= self.p.margin_mm) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
-        return _State(r, J, h, A, merit, done, near)
+        return make_state(r, J, h, A, short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT),
+                          self.p.margin_mm)
 
     def _penetration(self, rows, coeffs, S, J):
         """r_j = sqrt(S w_j) short_j at the trapezoid points and short; dr/dp written into J (B, M+1, n+1).
@@ -279,16 +318,13 @@ class _Residuals:
         dkap = (a[:, 1:] * k[1:] / S[:, None]) @ V[:, : n1 - 1].T  # kappa'(S u)
         ddkap = (a[:, 2:] * (k[2:] * k[1:-1]) / S[:, None] ** 2) @ V[:, : n1 - 2].T if n1 > 2 else 0 * kap
         lim_kappa, lim_dkappa = BOUND_MARGIN * self.p.kappa_max, BOUND_MARGIN * self.p.dkappa_max
-        value = np.concatenate([kap / lim_kappa, dkap / lim_dkappa], axis=1)
-        over = np.abs(value) > 1
-        rho = np.sqrt(HINGE_WEIGHT)
-        w = rho * np.where(over, np.sign(value), 0.0)  # d residual / d value
+        r, w = hinge_residuals(np.concatenate([kap / lim_kappa, dkap / lim_dkappa], axis=1))
         w_kappa, w_dkappa = w[:, :m] / lim_kappa, w[:, m:] / lim_dkappa
         J[:, :m, :-1] = w_kappa[..., None] * S_pow[:, None, 1:] * V[None, :, 1:]
         J[:, :m, -1] = w_kappa * CHECK_POINTS * dkap
         J[:, m:, :-1] = w_dkappa[..., None] * k[1:] * S_pow[:, None, :-1] * V[None, :, :-1]
         J[:, m:, -1] = w_dkappa * CHECK_POINTS * ddkap
-        return rho * np.where(over, np.abs(value) - 1, 0.0)
+        return r
 
 
 def _kkt_step(J, r, A, h, lam):

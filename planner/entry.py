@@ -32,7 +32,8 @@ from scipy import ndimage
 from planner.cspace import disk_kernel
 from planner.errors import InputError
 from planner.limits import MAX_BATCH_CANDIDATES
-from planner.fan import PlanQuery, PlanResult, select
+from planner.evaluation import select
+from planner.fan import PlanQuery, PlanResult
 from planner.names import FEASIBLE
 from planner.workspace import Workspace, plan_many
 
@@ -218,7 +219,7 @@ def plan_entries(ws: Workspace, query: PlanQuery, poses) -> EntryResult:
     """Plan `query` (its target, fan, limits, weights and start curvature) from each entry pose
     (x, y, theta) and select one path over all of them.
 
-    Selection: one eq. 10 over every feasible candidate of every entry (planner.fan.select on the
+    Selection: one eq. 10 over every feasible candidate of every entry (planner.evaluation.select on the
     concatenated candidates). Eq. 10 divides length, clearance and risk by their maxima over the
     set it ranks, so costs are comparable only within one set: a per-entry selection would rank
     each entry's paths only against its own fan, and its costs would mean different things at

@@ -11,7 +11,7 @@ Methods, for candidates whose cubic is infeasible:
 """
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,7 +19,8 @@ from planner.batch_optimize import BatchProblem, optimize_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, curvature_bounds_batch, sample_batch
-from planner.names import COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
+from planner.evaluation import clearance_and_risk, select, verdict
+from planner.names import COLLISION, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
 from planner.optimize import Goal, optimize_path, polish_batch, retarget
 from planner.riskmap import RiskMap
 from planner.spiral import solve_cubic_batch
@@ -118,27 +119,12 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
         length = np.array([p.length for p in group], float)
         s, x, y, _ = sample_batch(start, coeffs, length, CLEARANCE_SPACING_MM, nodes=2)
         on_map = riskmap.grid.contains(x, y)
-        clearance = np.where(on_map, field_.distance_at(x, y), 0.0).min(axis=1)
         r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
-        r = np.where(on_map, riskmap.risk[r_idx, c_idx], 1.0)
-        risk = np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
+        clearance, risk = clearance_and_risk(s, on_map, field_.distance_at(x, y), riskmap.risk[r_idx, c_idx])
         max_k, max_dk = curvature_bounds_batch(coeffs, length)
         for i, p, *figures in zip(rows, group, clearance.tolist(), risk.tolist(), max_k.tolist(), max_dk.tolist()):
-            out[i] = _verdict(p, *figures, query)
+            out[i] = verdict(p.length, *figures, query)
     return out
-
-
-def _verdict(path: CurvaturePath, clearance: float, risk: float, max_k: float, max_dk: float, query: PlanQuery):
-    violations = []
-    if max_k > query.kappa_max:
-        violations.append(CURVATURE)
-    if max_dk > query.dkappa_max:
-        violations.append(CURVATURE_RATE)
-    if clearance < query.clearance_mm:
-        violations.append(COLLISION)
-    metrics = dict(length=path.length, min_clearance_mm=clearance, risk=risk, max_abs_kappa=max_k,
-                   max_abs_dkappa=max_dk)
-    return tuple(violations), metrics
 
 
 def _candidate(theta_T, kappa_T, path, stage, riskmap, field_, query):
@@ -311,28 +297,6 @@ def _worth_deforming(c: Candidate, query: PlanQuery) -> bool:
         return COLLISION in c.violations
     excess = max(c.max_abs_kappa / query.kappa_max, c.max_abs_dkappa / query.dkappa_max)
     return excess <= DEFORM_SCREEN
-
-
-def select(candidates: list[Candidate], weights) -> tuple[list[Candidate], int | None]:
-    """Eq. 10 over the feasible candidates: C = a phi/max phi + b (1 - psi/max psi) + g eta/max eta
-    (phi length, psi minimum clearance, eta accumulated risk). Returns candidates with `cost` set
-    and the index of the minimum (the first on ties), or None when none is feasible."""
-    feasible = [i for i, c in enumerate(candidates) if c.status == FEASIBLE]
-    if not feasible:
-        return candidates, None
-    alpha, beta, gamma = weights
-    phi = np.array([candidates[i].length for i in feasible])
-    psi = np.array([candidates[i].min_clearance_mm for i in feasible])
-    eta = np.array([candidates[i].risk for i in feasible])
-
-    def ratio(v):
-        return v / v.max() if v.max() > 0 else np.zeros_like(v)
-
-    cost = alpha * ratio(phi) + beta * (1 - ratio(psi)) + gamma * ratio(eta)
-    out = list(candidates)
-    for i, c in zip(feasible, cost):
-        out[i] = replace(candidates[i], cost=float(c))
-    return out, feasible[int(np.argmin(cost))]
 
 
 def plan_fan(query: PlanQuery, riskmap: RiskMap, field_: ClearanceField, cost=None) -> PlanResult:

@@ -9,7 +9,7 @@ progress, to the latest target estimate (`predict_target`). The remainder of the
 current path from its progress s0 (kappa(s0 + sigma), length S - s0) is re-aimed at a fan of
 arrival headings around the current arrival heading by minimum-norm Newton steps
 (planner.optimize.polish_batch) from the tip's posture, evaluated exactly
-(planner.fan.evaluate_batch) and selected by eq. 10 (planner.fan.select); if none of those is
+(planner.fan.evaluate_batch) and selected by eq. 10 (planner.evaluation.select); if none of those is
 feasible, the full planner (planner.fan.plan_fans: cubics, then the obstacle and bound
 optimisation) plans the query from the tip over the same fan of headings. On the bundled
 plans, which use the whole tracking-margin bound, re-aiming alone seldom stays within
@@ -34,7 +34,8 @@ import numpy as np
 from planner.optimize import polish_batch
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, shifted_coeffs
-from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans, select
+from planner.evaluation import select
+from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans
 from planner.riskmap import RiskMap
 
 CLEARANCE_MARGIN_MM = 0.25

@@ -8,7 +8,8 @@ import pytest
 from planner.costs import PenetrationCost, gaussian_window, inverse_distance_cost, window_cost
 from planner import InputError, ProbeModel, Workspace, plan, plan_many
 from planner.cspace import build_clearance_field
-from planner.fan import evaluate, select
+from planner.evaluation import select
+from planner.fan import evaluate
 from planner.riskmap import AVOID, RiskMap
 from tests.test_spiral import integrate_dop853
 

@@ -160,7 +160,7 @@ def write_outputs(planned: Planned, batch: Batch, weights_figure: bool) -> list[
 
 def _weight_variants(result, riskmap, field_):
     """The fan re-selected with (1,0,0), (0,1,0), (0,0,1): the paper's Fig. 6."""
-    from planner.fan import select
+    from planner.evaluation import select
 
     variants = []
     for label, w in (("shortest (1,0,0)", (1.0, 0.0, 0.0)), ("max clearance (0,1,0)", (0.0, 1.0, 0.0)),

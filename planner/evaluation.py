@@ -1,0 +1,58 @@
+"""What every candidate path goes through, in 2-D and in 3-D alike: its figures from samples
+along it (minimum clearance, accumulated risk), its verdict against the bounds, and eq. 10
+selection over the feasible ones (paper section III-C). Lengths and clearances in mm,
+curvatures in 1/mm; the dimension only shows in how the caller sampled the path."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from planner.names import COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE
+
+
+def clearance_and_risk(s, on_map, distance_mm, risk):
+    """(minimum clearance [mm], accumulated risk eta = int r ds [mm]) per row from samples
+    (B, N+1) along each path at arc lengths s [mm]: the distance to Avoid, the risk r in [0, 1]
+    and whether the sample lies on the map or in the volume. Samples off it count as clearance
+    0 and risk 1."""
+    clearance = np.where(on_map, distance_mm, 0.0).min(axis=1)
+    r = np.where(on_map, risk, 1.0)
+    eta = np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
+    return clearance, eta
+
+
+def verdict(length: float, clearance: float, risk: float, max_k: float, max_dk: float, limits):
+    """(violations, metrics) of one path; `limits` has kappa_max [1/mm], dkappa_max [1/mm²] and
+    clearance_mm [mm] (a PlanQuery in 2-D or 3-D)."""
+    violations = []
+    if max_k > limits.kappa_max:
+        violations.append(CURVATURE)
+    if max_dk > limits.dkappa_max:
+        violations.append(CURVATURE_RATE)
+    if clearance < limits.clearance_mm:
+        violations.append(COLLISION)
+    metrics = dict(length=length, min_clearance_mm=clearance, risk=risk, max_abs_kappa=max_k, max_abs_dkappa=max_dk)
+    return tuple(violations), metrics
+
+
+def select(candidates: list, weights) -> tuple[list, int | None]:
+    """Eq. 10 over the feasible candidates: C = a phi/max phi + b (1 - psi/max psi) + g eta/max eta
+    (phi length, psi minimum clearance, eta accumulated risk). Returns candidates with `cost` set
+    and the index of the minimum (the first on ties), or None when none is feasible. Candidates
+    are any frozen dataclasses with status, length, min_clearance_mm, risk and cost."""
+    feasible = [i for i, c in enumerate(candidates) if c.status == FEASIBLE]
+    if not feasible:
+        return candidates, None
+    alpha, beta, gamma = weights
+    phi = np.array([candidates[i].length for i in feasible])
+    psi = np.array([candidates[i].min_clearance_mm for i in feasible])
+    eta = np.array([candidates[i].risk for i in feasible])
+
+    def ratio(v):
+        return v / v.max() if v.max() > 0 else np.zeros_like(v)
+
+    cost = alpha * ratio(phi) + beta * (1 - ratio(psi)) + gamma * ratio(eta)
+    out = list(candidates)
+    for i, c in zip(feasible, cost):
+        out[i] = replace(candidates[i], cost=float(c))
+    return out, feasible[int(np.argmin(cost))]

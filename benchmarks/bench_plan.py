@@ -29,14 +29,18 @@ SCENARIOS = ("default", "left", "paper")
 
 
 def stage_times(ws, query, repeats):
+    """Median plan time on a built workspace (the fan: what the loop and entry search repeat)
+    and per stage; the workspace build (configuration space and distance field, once per map)
+    is timed apart."""
     totals, stages = [], {}
     for _ in range(repeats):
         t0 = time.perf_counter()
-        ws = Workspace(ws.riskmap, ws.probe, ws.scenario)  # builds the configuration space and field
+        ws = Workspace(ws.riskmap, ws.probe, ws.scenario)
         t_cspace = time.perf_counter() - t0
+        t0 = time.perf_counter()
         result = plan(query, ws)
         totals.append(time.perf_counter() - t0)
-        for name, t in [("configuration space + distance field", t_cspace), *result.timings_s.items()]:
+        for name, t in [("(workspace build, once per map, not in the total)", t_cspace), *result.timings_s.items()]:
             stages.setdefault(name, []).append(t)
     return statistics.median(totals), {k: statistics.median(v) for k, v in stages.items()}, result
 

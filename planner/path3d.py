@@ -212,14 +212,28 @@ def _magnus_steps(coeffs1, coeffs2, s_start, h):
 
 
 def _prefix_products(E):
-    """Inclusive prefix products E_1, E_1 E_2, ... along axis 1 of (B, K, 4, 4) (Hillis-Steele:
-    log2 K rounds of batched products, so a single path does not loop over its steps)."""
-    P = E.copy()
-    d = 1
-    while d < P.shape[1]:
-        P[:, d:] = P[:, :-d] @ P[:, d:]  # right side read before the write
-        d *= 2
-    return P
+    """Inclusive prefix products E_1, E_1 E_2, ... along axis 1 of (B, K, 4, 4). Few paths: the
+    Hillis-Steele scan (log2 K batched products); many: blocks of ~sqrt K scanned in turn, about
+    2 products per step (the scan's K log2 K products would dominate the solve)."""
+    B, K = E.shape[:2]
+    if B * K <= 2048:
+        P = E.copy()
+        d = 1
+        while d < K:
+            P[:, d:] = P[:, :-d] @ P[:, d:]  # the right side is read before the write
+            d *= 2
+        return P
+    size = int(np.ceil(np.sqrt(K)))
+    blocks = -(-K // size)
+    P = np.empty((B, blocks * size, 4, 4))
+    P[:, :K] = E
+    P[:, K:] = np.eye(4)
+    P = P.reshape(B, blocks, size, 4, 4)
+    for t in range(1, size):
+        P[:, :, t] = P[:, :, t - 1] @ P[:, :, t]
+    for k in range(1, blocks):  # carry each block's start
+        P[:, k] = P[:, k - 1, -1:] @ P[:, k]
+    return P.reshape(B, blocks * size, 4, 4)[:, :K]
 
 
 def _start_transform(p0, R0):

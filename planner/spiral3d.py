@@ -172,17 +172,22 @@ def initial_guess_3d(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa):
 
 
 def solve_cubic3d_arrays(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa,
-                         max_iter: int = MAX_ITER) -> Spiral3DBatch:
+                         max_iter: int = MAX_ITER, guess=None) -> Spiral3DBatch:
     """Solve B cubic 3-D spirals at once, CHUNK_ROWS at a time (each row's result does not depend
     on the others beyond integration round-off).
 
     start_p (B, 3) [mm], start_R (B, 3, 3) = [T0 N1 N2], start_kappa (B, 2) [1/mm], goal_p (B, 3)
     [mm], goal_T (B, 3) (normalised here), goal_kappa (B, 2) [1/mm], world frame. Raises
     InputError for non-finite values, a non-orthonormal frame or a zero goal tangent; never for
-    a goal it cannot reach (that row's status says why).
+    a goal it cannot reach (that row's status says why). `guess` = (coeffs1 (B, 4), coeffs2
+    (B, 4), length (B,)) replaces initial_guess_3d (a warm start; columns 0, the start curvature,
+    are ignored).
     """
     arrays = check_queries(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa)
-    parts = [_solve_chunk(*(a[i : i + CHUNK_ROWS] for a in arrays), max_iter)
+    if guess is not None:
+        arrays += tuple(np.array(g, float, ndmin=n) for g, n in zip(guess, (2, 2, 1)))
+    parts = [_solve_chunk(*(a[i : i + CHUNK_ROWS] for a in arrays[:6]), max_iter,
+                          None if guess is None else tuple(a[i : i + CHUNK_ROWS] for a in arrays[6:]))
              for i in range(0, len(arrays[0]), CHUNK_ROWS)]
     if len(parts) == 1:
         return parts[0]
@@ -235,7 +240,7 @@ def _converged(r):
     return np.all(np.abs(r) <= _TOL, axis=1)
 
 
-def _solve_chunk(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa, max_iter) -> Spiral3DBatch:
+def _solve_chunk(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa, max_iter, guess) -> Spiral3DBatch:
     B = len(start_p)
     chord = np.linalg.norm(goal_p - start_p, axis=1)
     status = np.full(B, -1)
@@ -246,7 +251,7 @@ def _solve_chunk(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa, max_
         goal_p[coincident] = start_p[coincident] + start_R[coincident, :, 0]
         chord[coincident] = 1.0
     prob = _Problems(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa, chord)
-    c1, c2, S = initial_guess_3d(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa)
+    c1, c2, S = guess or initial_guess_3d(start_p, start_R, start_kappa, goal_p, goal_T, goal_kappa)
     z = np.column_stack([c1[:, 1:], c2[:, 1:], S])
     everyone = np.arange(B)
     r, J, align, phi = prob.evaluate(everyone, z)

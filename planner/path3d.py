@@ -146,12 +146,18 @@ def cross(a, b) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
+def _cross3(a, b):
+    """a x b for vectors given as component tuples (ax, ay, az) of equal-shape arrays."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 def _exp_coefficients(th2):
-    """sin(th)/th, (1 - cos th)/th², (th - sin th)/th³ of th² (series below th = 1e-2, where
-    their terms to th^6 are exact to round-off)."""
-    series = (1 - th2 / 6 * (1 - th2 / 20 * (1 - th2 / 42)), 0.5 - th2 / 24 * (1 - th2 / 30 * (1 - th2 / 56)),
-              1 / 6 - th2 / 120 * (1 - th2 / 42 * (1 - th2 / 72)))
-    small = th2 < 1e-4
+    """sin(th)/th, (1 - cos th)/th², (th - sin th)/th³ of th²: their series to th^8 below
+    th = 0.1 (truncation < 3e-18, so a step's rotation is orthonormal to round-off), else exact."""
+    series = (1 - th2 / 6 * (1 - th2 / 20 * (1 - th2 / 42 * (1 - th2 / 72))),
+              0.5 - th2 / 24 * (1 - th2 / 30 * (1 - th2 / 56 * (1 - th2 / 90))),
+              1 / 6 - th2 / 120 * (1 - th2 / 42 * (1 - th2 / 72 * (1 - th2 / 110))))
+    small = th2 < 1e-2
     if small.all():
         return series
     th = np.sqrt(np.where(small, 1.0, th2))
@@ -160,55 +166,64 @@ def _exp_coefficients(th2):
     return tuple(np.where(small, s, e) for s, e in zip(series, exact))
 
 
-def _se3_exp(omega, u):
-    """exp of the twists (u, omega) (..., 3) as 4x4 homogeneous transforms (..., 4, 4):
-    R = I + a W + b W², t = (I + b W + c W²) u with W = hat(omega), W² = omega omega^T - th² I."""
-    th2 = np.einsum("...i,...i->...", omega, omega)
+def _se3_exp(rho, u):
+    """exp of the twists (u, rho) (component tuples of (B, K) arrays) as 4x4 homogeneous
+    transforms (B, K, 4, 4): R = I + a W + b W², t = (I + b W + c W²) u with W = hat(rho),
+    W² = rho rho^T - th² I. Built entry by entry in a (4, 4, B, K) array and transposed once:
+    writing strided entries costs several times more."""
+    th2 = rho[0] * rho[0] + rho[1] * rho[1] + rho[2] * rho[2]
     a, b, c = _exp_coefficients(th2)
-    out = np.zeros(omega.shape[:-1] + (4, 4))
-    R = out[..., :3, :3]
-    R[...] = (b[..., None, None] * omega[..., :, None]) * omega[..., None, :]
+    out = np.empty((4, 4) + th2.shape)
     diag = 1 - b * th2
-    aw = a[..., None] * omega
     for i in range(3):
-        R[..., i, i] += diag
-    R[..., 0, 1] -= aw[..., 2]
-    R[..., 1, 0] += aw[..., 2]
-    R[..., 0, 2] += aw[..., 1]
-    R[..., 2, 0] -= aw[..., 1]
-    R[..., 1, 2] -= aw[..., 0]
-    R[..., 2, 1] += aw[..., 0]
-    w_u = np.einsum("...i,...i->...", omega, u)
-    out[..., :3, 3] = (1 - c * th2)[..., None] * u + b[..., None] * cross(omega, u) + (c * w_u)[..., None] * omega
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _bracket(a, b):
-    """The se(3) commutator of twists (v, w) stored as (..., 6): (w_a x v_b - w_b x v_a, w_a x w_b)."""
-    return np.concatenate([cross(a[..., 3:], b[..., :3]) - cross(b[..., 3:], a[..., :3]),
-                           cross(a[..., 3:], b[..., 3:])], axis=-1)
+        np.multiply(b * rho[i], rho[i], out=out[i, i])
+        out[i, i] += diag
+    for i, j, k in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+        sign = 1.0 if (j - i) % 3 == 1 else -1.0  # hat(rho)[i, j] = -sign rho_k
+        b_rr = b * rho[i] * rho[j]
+        a_r = a * rho[k]
+        out[i, j] = b_rr - sign * a_r
+        out[j, i] = b_rr + sign * a_r
+    rho_u = _cross3(rho, u)
+    c_dot = c * (rho[0] * u[0] + rho[1] * u[1] + rho[2] * u[2])
+    damp = 1 - c * th2
+    for i in range(3):
+        out[i, 3] = damp * u[i] + b * rho_u[i] + c_dot * rho[i]
+    out[3, :3] = 0.0
+    out[3, 3] = 1.0
+    return np.ascontiguousarray(out.transpose(2, 3, 0, 1))
 
 
 def _magnus_steps(coeffs1, coeffs2, s_start, h):
-    """Transforms (..., 4, 4) of the steps [s_start, s_start + h] (arrays (B, ...), mm), each
-    the 6th-order Magnus step with 3 Gauss-Legendre nodes (Blanes, Casas, Oteo, Ros 2009,
-    eq. 253), exact when kappa1, kappa2 are constant over it.
+    """Transforms (B, K, 4, 4) of the steps [s_start, s_start + h] ((B, K) arrays, mm), each the
+    6th-order Magnus step with 3 Gauss-Legendre nodes (Blanes, Casas, Oteo, Ros 2009, eq. 253):
+    exact when kappa1, kappa2 are constant over it.
 
     That formula is for Y' = A Y; g' = g X is its inverse, (g^-1)' = -X g^-1, so the step is
-    exp(-Omega[A = -X]) with the twists X = (e1, w) at the nodes."""
-    x = [np.zeros(np.shape(s_start) + (6,)) for _ in range(3)]
-    for xi, u in zip(x, _MAGNUS_NODES):
-        xi[..., 0] = -1.0  # A = -X
-        xi[..., 3:] = -_rates(coeffs1, coeffs2, s_start + h * u)
-    h_ = h[..., None]
-    a1 = h_ * x[1]
-    a2 = (np.sqrt(15.0) / 3) * h_ * (x[2] - x[0])
-    a3 = (10.0 / 3) * h_ * (x[2] - 2 * x[1] + x[0])
-    c1 = _bracket(a1, a2)
-    c2 = (-1.0 / 60) * _bracket(a1, 2 * a3 + c1)
-    omega = a1 + a3 / 12 + _bracket(-20 * a1 - a3 + c1, a2 + c2) / 240
-    return _se3_exp(-omega[..., 3:], -omega[..., :3])
+    exp(-Omega[A = -X]) with the twists X_i = (e1, w_i), w_i = (0, -kappa2, kappa1) at node i.
+    Written out in components, since v = -e1 and the w_i have no x part:
+        a1 = (V, W) = h A_2,  a2 = (0, b),  a3 = (0, c)   (b, c in the y-z plane)
+        C1 = [a1, a2],  C2 = -[a1, 2 a3 + C1] / 60,
+        Omega = a1 + a3 / 12 + [-20 a1 - a3 + C1, a2 + C2] / 240."""
+    s = s_start[:, None] + h[:, None] * _MAGNUS_NODES[:, None]  # (B, 3, K)
+    k1, k2 = polyval_rows(coeffs1, s), polyval_rows(coeffs2, s)
+    rh, qh = (np.sqrt(15.0) / 3) * h, (10.0 / 3) * h
+    Wy, Wz = h * k2[:, 1], -h * k1[:, 1]  # A_i's rotation part is -w_i = (0, kappa2, -kappa1)
+    by, bz = rh * (k2[:, 2] - k2[:, 0]), -rh * (k1[:, 2] - k1[:, 0])
+    cy, cz = qh * (k2[:, 2] - 2 * k2[:, 1] + k2[:, 0]), -qh * (k1[:, 2] - 2 * k1[:, 1] + k1[:, 0])
+    m = Wy * bz - Wz * by  # W x b = (m, 0, 0)
+    # C2 = -[a1, D] / 60 with D = ((0, h bz, -h by), (m, 2 cy, 2 cz))
+    C2v = (h * (Wy * by + Wz * bz) / 60, -h * cz / 30, h * cy / 30)
+    C2w = ((Wz * cy - Wy * cz) / 30, -Wz * m / 60, Wy * m / 60)
+    Xv = (20 * h, h * bz, -h * by)
+    Xw = (m, -20 * Wy - cy, -20 * Wz - cz)
+    Yw = (C2w[0], by + C2w[1], bz + C2w[2])
+    XY_w = _cross3(Xw, Yw)
+    XY_v = [p - q for p, q in zip(_cross3(Xw, C2v), _cross3(Yw, Xv))]
+    # the step exp(-Omega): rotation vector -Omega_w, translation -Omega_v
+    rho = (-XY_w[0] / 240, -(Wy + cy / 12 + XY_w[1] / 240), -(Wz + cz / 12 + XY_w[2] / 240))
+    u = (h - XY_v[0] / 240, -XY_v[1] / 240, -XY_v[2] / 240)
+    return _se3_exp(rho, u)
 
 
 def _prefix_products(E):
@@ -326,7 +341,9 @@ def _perturbation_integrals(p0, coeffs1, coeffs2, grid, G, every: int | None = N
     if every is None:
         trap = np.full(grid.shape, 1.0)
         trap[:, [0, -1]] = 0.5
-        sums = np.einsum("bjn,bjkx->bknx", trap[..., None] * pw, basis)[:, None]  # (B, 1, 4, n, 3)
+        B = len(grid)
+        sums = np.matmul((trap[..., None] * pw).transpose(0, 2, 1), basis.reshape(B, -1, 12))  # (B, n, 12)
+        sums = sums.reshape(B, n, 4, 3).transpose(0, 2, 1, 3)[:, None]  # (B, 1, 4, n, 3)
         at = [-1]
     else:
         terms = pw[..., None, :, None] * basis[..., None, :]  # (B, K+1, 4, n, 3)

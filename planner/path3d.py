@@ -293,6 +293,19 @@ def sample_poses_batch(p0, R0, coeffs1, coeffs2, s):
     return G[..., :3, 3], G[..., :3, :3]
 
 
+def sample_batch_3d(p0, R0, coeffs1, coeffs2, length, ds: float):
+    """Samples of B paths at spacing at most `ds` [mm] each, the 3-D sample_batch of
+    planner.curvature_path: path b has n_b = ceil(S_b / ds) equal intervals, rows padded to the
+    longest by repeating the end point. Returns s (B, N+1) [mm], p (B, N+1, 3) [mm] and
+    R (B, N+1, 3, 3), world frame."""
+    length = np.asarray(length, float)
+    n = np.maximum(1, np.ceil(length / ds)).astype(int)
+    j = np.arange(n.max() + 1)
+    s = length[:, None] * np.minimum(j[None, :] / n[:, None], 1.0)
+    p, R = sample_poses_batch(p0, R0, coeffs1, coeffs2, s)
+    return s, p, R
+
+
 def _uniform_grid(length, steps):
     return length[:, None] * (np.arange(steps + 1) / steps)
 

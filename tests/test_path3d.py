@@ -8,7 +8,8 @@ from planner import InputError
 from planner import path3d
 from planner.curvature_path import CurvaturePath
 from planner.path3d import (CurvaturePath3D, curvature_bounds_3d_batch, end_state_and_jacobian_3d, hat,
-                            positions_and_jacobian, residual_and_jacobian_3d, sample_poses_batch)
+                            positions_and_jacobian, residual_and_jacobian_3d, sample_batch_3d,
+                            sample_poses_batch)
 from planner.synthetic3d import random_frames_about
 
 # A 150 mm path whose |kappa| reaches 0.015 /mm, twisting out of its start plane.
@@ -79,6 +80,19 @@ def test_sampling_ends_exactly_at_S_within_the_spacing_and_at_the_end_state():
     assert np.abs(samples.p[-1] - p_end).max() <= 1e-12 and np.abs(samples.R[-1] - R_end).max() <= 1e-14
     assert np.array_equal(samples.p[0], P0) and np.array_equal(samples.R[0], R0)
     assert np.allclose(path.kappa(path.length), [[np.polyval(C1[::-1], path.length), np.polyval(C2[::-1], path.length)]])
+
+
+def test_batched_samples_are_each_paths_own_samples():
+    c1 = np.array([C1, 0.5 * C1, -C1])
+    c2 = np.array([C2, 0 * C2, 2 * C2])
+    lengths = np.array([150.0, 61.3, 0.7])
+    s, p, R = sample_batch_3d(np.tile(P0, (3, 1)), np.tile(R0, (3, 1, 1)), c1, c2, lengths, 0.5)
+    for b in range(3):
+        own = CurvaturePath3D(P0, R0, c1[b], c2[b], lengths[b]).sample(0.5)
+        n = len(own.s)
+        assert np.array_equal(s[b, :n], own.s) and np.all(s[b, n:] == lengths[b])
+        assert np.abs(p[b, :n] - own.p).max() <= 1e-11 and np.abs(R[b, :n] - own.R).max() <= 1e-13
+        assert np.abs(p[b, n - 1 :] - own.p[-1]).max() <= 1e-11
 
 
 def test_with_kappa2_zero_the_path_is_the_2d_path_in_the_T0_N1_plane():

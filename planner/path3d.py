@@ -24,9 +24,10 @@ Perturbations (used for every Jacobian here), for a change delta w(s) of the rat
     delta R(s) = hat(phi(s)) R(s),      phi(s) = int_0^s R(sigma) delta w(sigma) dsigma
     delta p(s) = int_0^s (R(sigma) delta w(sigma)) x (p(s) - p(sigma)) dsigma
 
-with R delta w = N2 sigma^i for c1_i and -N1 sigma^i for c2_i; integrated per step by the
-end-corrected (Hermite) trapezoid rule, whose derivative terms the frame equations give. The length S adds
-d p(S)/dS = T(S), d phi(S)/dS = R(S) w(S).
+with R delta w = N2 sigma^i for c1_i and -N1 sigma^i for c2_i, integrated by the end-corrected
+(Hermite) trapezoid rule on the integration grid, its derivative terms from the frame equations
+(Jacobians match central differences to ~1e-9 relative). The length S adds d p(S)/dS = T(S) and
+d phi(S)/dS = R(S) w(S).
 
 The parameter vector of every Jacobian is z = [c1_1 .. c1_n, c2_1 .. c2_n, S] (c1_0, c2_0, the
 start curvature, are held fixed).

@@ -7,6 +7,11 @@ Units are mm, rad and 1/mm throughout, in the world frame described in `planner.
     from planner import Workspace, plan
     ws = Workspace.from_scenario("default")      # or Workspace(riskmap, probe)
     result = plan(ws.query(start=..., target=..., thetas=...), ws)
+
+and in 3-D, on a risk volume (planner.workspace3d):
+
+    ws = Workspace3D.from_scenario("default3d")   # or Workspace3D(volume, probe)
+    result = plan(ws.query(cone_deg=10.0), ws)
 """
 
 import importlib
@@ -28,6 +33,8 @@ _EXPORTS = {
     "build_clearance_field_3d": "planner.cspace3d",
     "SpiralResult": "planner.spiral", "solve_cubic": "planner.spiral", "solve_cubic_batch": "planner.spiral",
     "Workspace": "planner.workspace", "plan": "planner.workspace", "plan_many": "planner.workspace",
+    "Workspace3D": "planner.workspace3d", "PlanQuery3D": "planner.fan3d", "Candidate3D": "planner.fan3d",
+    "CurvaturePath3D": "planner.path3d", "load_scenario_3d": "planner.scenario3d",
 }
 __all__ = sorted(_EXPORTS)
 

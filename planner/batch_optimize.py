@@ -235,12 +235,7 @@ class _Residuals:
         for _ in range(steps):
             coeffs, S = self.scale.from_z(z, self.p.starts[rows, 3], rows)
             h, A = self._end(rows, coeffs, S)
-            with np.errstate(all="ignore"):
-                try:
-                    step = (np.swapaxes(A, 1, 2) @ np.linalg.solve(A @ np.swapaxes(A, 1, 2), -h[..., None]))[..., 0]
-                except np.linalg.LinAlgError:  # a row whose end point no longer moves with z
-                    step = (np.linalg.pinv(A) @ -h[..., None])[..., 0]
-            z = z + np.where(np.isfinite(step), step, 0.0)
+            z = z + min_norm_step(A, h)
         return z
 
     def polish(self, z, rows):
@@ -327,15 +322,26 @@ class _Residuals:
         return r
 
 
+def min_norm_step(A, h):
+    """dz of least norm with A dz = -h for each row (A (B, m, P), h (B, m)); zero where that is
+    not finite, the pseudo-inverse where A A' is singular (an end point that no longer moves)."""
+    with np.errstate(all="ignore"):
+        try:
+            step = (np.swapaxes(A, 1, 2) @ np.linalg.solve(A @ np.swapaxes(A, 1, 2), -h[..., None]))[..., 0]
+        except np.linalg.LinAlgError:
+            step = (np.linalg.pinv(A) @ -h[..., None])[..., 0]
+    return np.where(np.isfinite(step), step, 0.0)
+
+
 def _kkt_step(J, r, A, h, lam):
     """dz of min |J dz + r|^2 + lam |D dz|^2 s.t. A dz = -h for each row (D^2 = diag(J'J) + eps)."""
     Jt = np.swapaxes(J, 1, 2)
     H = Jt @ J
     g = (Jt @ r[..., None])[..., 0]
-    n = H.shape[-1]
+    n, m = H.shape[-1], A.shape[1]  # unknowns, equalities
     diag = np.einsum("bii->bi", H)
     damping = lam[:, None] * (diag + 1e-9 * (diag.max(axis=1, keepdims=True) + 1e-12))
-    K = np.zeros((len(J), n + 4, n + 4))
+    K = np.zeros((len(J), n + m, n + m))
     K[:, :n, :n] = H + damping[:, :, None] * np.eye(n)
     K[:, :n, n:] = np.swapaxes(A, 1, 2)
     K[:, n:, :n] = A

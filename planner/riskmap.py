@@ -41,7 +41,12 @@ class RiskLevels:
     @property
     def risk(self) -> np.ndarray:
         """Per-pixel or per-voxel risk r = level / 255 in [0, 1]."""
-        return self.levels / 255.0
+        return self.risk_at(slice(None))
+
+    def risk_at(self, index) -> np.ndarray:
+        """The risk of the pixels or voxels `index` selects (a numpy index), without converting
+        the whole map or volume."""
+        return self.levels[index] / 255.0
 
     def sha256(self) -> str:
         """Hash of the file the levels came from (of the level bytes when made in memory)."""

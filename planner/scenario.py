@@ -70,16 +70,19 @@ def _typed(value, kind, where):
     return value
 
 
-def _section(data, name, src):
+def _section(data, name, src, sections=None, optional=None):
+    """Table `name` of a scenario, type-checked against `sections` (default: the 2-D scenario's),
+    every key required unless listed in `optional` (weights are all optional)."""
+    sections, optional = sections or _SECTIONS, _OPTIONAL if optional is None else optional
     table = data.get(name, {})
-    spec = _SECTIONS[name]
+    spec = sections[name]
     unknown = set(table) - set(spec)
     if unknown:
         raise InputError(f"{src}: unknown key(s) {sorted(unknown)} in [{name}]; allowed: {sorted(spec)}")
     out = {}
     for key, kind in spec.items():
         if key not in table:
-            if (name, key) not in _OPTIONAL and name != "weights":
+            if (name, key) not in optional and name != "weights":
                 raise InputError(f"{src}: [{name}] is missing '{key}'")
             continue
         out[key] = _typed(table[key], kind, f"{src}: {name}.{key}")
@@ -113,7 +116,8 @@ def load_scenario(path) -> Scenario:
         if key not in data:
             raise InputError(f"{path}: missing '{key}'")
     if data.get("schema", SCHEMA) != SCHEMA:
-        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}")
+        hint = "; it is a 3-D scenario: use `sting-sim plan3d`" if data["schema"] == "sting-scenario3d/1" else ""
+        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
     start, target, fan = (_section(data, k, path) for k in ("start", "target", "fan"))
     weights, solver = _section(data, "weights", path), _section(data, "solver", path)
     kappas = fan.get("arrival_kappas")

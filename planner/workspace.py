@@ -135,9 +135,15 @@ class Workspace:
 
 
 def plan(query: PlanQuery, workspace: Workspace, cost=None) -> PlanResult:
-    """Plan the fan of `query` in `workspace` (paper section III), after validating both.
-    Raises InputError for a bad query; a query with no feasible candidate is a result with
-    `selected` None, not an error."""
+    """Plan the fan of `query` in `workspace` (paper section III), after validating both; in 3-D
+    for a Workspace3D and its PlanQuery3D (planner.fan3d.plan_fan_3d). Raises InputError for a
+    bad query; a query with no feasible candidate is a result with `selected` None, not an error."""
+    from planner.workspace3d import Workspace3D  # here: workspace3d builds on this module
+
+    if isinstance(workspace, Workspace3D):
+        from planner.fan3d import plan_fan_3d
+
+        return plan_fan_3d(workspace.validate(query), workspace.volume, workspace.field)
     if not isinstance(workspace, Workspace):
         raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
     query = workspace.validate(query)
@@ -246,6 +252,6 @@ def _check_limits(q: PlanQuery, probe: ProbeModel) -> None:
     if q.dkappa_max > probe.dkappa_max_per_mm2:
         raise InputError(f"dkappa_max {q.dkappa_max:g} /mm^2 exceeds the probe's limit "
                          f"{probe.dkappa_max_per_mm2:g} /mm^2 ({probe.name})")
-    for k in q.arrival_kappas or ():
+    for k in getattr(q, "arrival_kappas", None) or ():  # a 3-D query has none
         if abs(k) > q.kappa_max:
             raise InputError(f"arrival curvature {k:g} /mm exceeds kappa_max {q.kappa_max:g} /mm")

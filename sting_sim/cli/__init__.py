@@ -61,6 +61,12 @@ def _cmd_plan(args) -> int:
     return plan_cmd.run(args)
 
 
+def _cmd_plan3d(args) -> int:
+    from sting_sim.cli import plan3d as plan3d_cmd
+
+    return plan3d_cmd.run(args)
+
+
 def _cmd_simulate(args) -> int:
     from sting_sim.cli import simulate as simulate_cmd
 
@@ -134,6 +140,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="entry search: N headings per entry from A to B [rad] relative to the inward normal "
                         "(default: the normal)")
     p.set_defaults(func=_cmd_plan)
+
+    p = sub.add_parser("plan3d", help="plan a cone of 3-D paths in a risk volume and select one (eq. 10)",
+                       description="Plan 3-D paths with two curvature polynomials in a rotation-minimising frame "
+                                   "over a cone of arrival directions in a NIfTI risk volume, avoid obstacles "
+                                   "(3-D clearance field), check |kappa| and |dkappa/ds| exactly and select by "
+                                   "eq. 10; write plan3d.json, plan3d.png and plan3d.html. Exit 0 with a selected "
+                                   "path, 3 when none is feasible, 2 on bad input.")
+    p.add_argument("--scenario", type=path, metavar="FILE", help="3-D scenario TOML (e.g. default3d)")
+    p.add_argument("--volume", type=path, metavar="NIFTI", help="risk volume (.nii/.nii.gz), overriding the scenario's")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: the scenario's, else the bundled one)")
+    p.add_argument("--start", metavar="X,Y,Z,DX,DY,DZ",
+                   help="entry point [mm] and insertion direction (world RAS); the start frame's N1 is the "
+                        "world axis least aligned with it")
+    p.add_argument("--target", metavar="X,Y,Z", help="target point [mm]")
+    p.add_argument("--start-kappa", metavar="K1,K2", help="start curvature in the start frame [1/mm] (default 0)")
+    p.add_argument("--target-kappa", metavar="K1,K2", help="arrival curvature in the transported frame [1/mm] (default 0)")
+    p.add_argument("--cone", metavar="DEG", help="half-angle of the cone of arrival directions around the "
+                                                 "entry-to-target direction [deg] (default: the scenario's, else 15)")
+    p.add_argument("--count", metavar="N", help="arrival directions in the cone (default: the scenario's, else 121)")
+    p.add_argument("--kappa-max", metavar="K", help="curvature bound [1/mm], overriding the probe's")
+    p.add_argument("--weights", metavar="ALPHA,BETA,GAMMA", help="eq. 10 weights: length, clearance, risk (sum 1)")
+    p.add_argument("--method", choices=("sting", "cubic"), help="obstacle method (default: the scenario's, else sting)")
+    p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
+    p.set_defaults(func=_cmd_plan3d)
 
     p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",
                        description="Simulate the probe following plan.json's selected path; write "

@@ -1,0 +1,98 @@
+"""`sting-sim plan3d`: plan a 3-D scenario (or a volume/start/target), print the fan's outcome,
+write plan3d.json, plan3d.png and plan3d.html. Exit 0 with a selected path, 3 when no candidate is
+feasible, 2 on bad input."""
+
+import sys
+import time
+from pathlib import Path
+
+from planner.errors import InputError
+from planner.io import atomic_write_json, check_output_dir, output_batch
+from planner.names import FEASIBLE
+from planner.planfile3d import plan3d_record
+from planner.workspace import plan
+from planner.workspace3d import Workspace3D
+from sting_sim.cli.args import parse_floats
+from sting_sim.cli.plan import NO_FEASIBLE_EXIT
+
+
+def prepare(args):
+    """The workspace and the validated query of the command line."""
+    if args.scenario:
+        ws = Workspace3D.from_scenario(args.scenario, volume_path=args.volume, probe_path=args.probe)
+    elif args.volume and args.start and args.target:
+        ws = Workspace3D.from_files(args.volume, args.probe)
+    else:
+        raise InputError("plan3d needs --scenario FILE, or --volume, --start and --target")
+    start = parse_floats(args.start, 6, "--start (X,Y,Z,DX,DY,DZ)") if args.start else None
+    query = ws.query(
+        start_p=start[:3] if start else None, start_direction=start[3:] if start else None,
+        target_p=parse_floats(args.target, 3, "--target") if args.target else None,
+        start_kappa=parse_floats(args.start_kappa, 2, "--start-kappa") if args.start_kappa else None,
+        target_kappa=parse_floats(args.target_kappa, 2, "--target-kappa") if args.target_kappa else None,
+        cone_deg=parse_floats(args.cone, 1, "--cone")[0] if args.cone else None,
+        count=_count(args.count) if args.count else None,
+        kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max else None,
+        weights=parse_floats(args.weights, 3, "--weights") if args.weights else None,
+        method=args.method)
+    return ws, query
+
+
+def _count(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(f"--count must be an integer, got {text!r}") from None
+
+
+def summary(result) -> str:
+    counts = {}
+    for c in result.candidates:
+        counts[(c.stage, c.status)] = counts.get((c.stage, c.status), 0) + 1
+    text = ", ".join(f"{n} {status} ({stage})" for (stage, status), n in sorted(counts.items()))
+    rescued = sum(c.status == FEASIBLE and c.stage != "cubic" for c in result.candidates)
+    chosen = result.selected_candidate
+    head = f"{len(result.candidates)} arrival directions: {text}"
+    if chosen is None:
+        return head
+    return (f"{head}; {rescued} feasible only through the obstacle cost.\nSelected #{result.selected}: "
+            f"direction ({', '.join(f'{v:.3f}' for v in chosen.direction)}), order {chosen.order}, "
+            f"length {chosen.length:.1f} mm, min clearance {chosen.min_clearance_mm:.2f} mm, risk {chosen.risk:.1f}, "
+            f"max|kappa| {chosen.max_abs_kappa:.5f} /mm, max|dkappa/ds| {chosen.max_abs_dkappa:.6f} /mm^2")
+
+
+def write_outputs(ws: Workspace3D, result, batch) -> list[str]:
+    """plan3d.json, plan3d.png and plan3d.html into the batch folder; the file names."""
+    from sting_sim import figures3d, scene3d
+
+    record = {**plan3d_record(result, ws.volume, ws.probe, ws.name), "run_id": batch.run_id}
+    figures3d.plan3d_figure_from_result(result, ws.volume, batch.dir / "plan3d.png", title=f"{ws.name}: 3-D plan")
+    scene3d.write_plan3d_html_from_result(batch.dir / "plan3d.html", result, ws.volume)
+    atomic_write_json(batch.dir / "plan3d.json", record)
+    return ["plan3d.json", "plan3d.png", "plan3d.html"]
+
+
+def plan_and_write(args):
+    """Check --out, plan, print, and move the outputs into --out together; the workspace and result."""
+    out = Path(args.out)
+    check_output_dir(out)
+    t0 = time.perf_counter()
+    ws, query = prepare(args)
+    t_ws = time.perf_counter() - t0
+    result = plan(query, ws)
+    print(summary(result))
+    with output_batch(out) as batch:
+        names = write_outputs(ws, result, batch)
+    for name in names:
+        print(f"wrote {out / name}")
+    times = {"workspace": t_ws, **result.timings_s}
+    print("times [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in times.items()))
+    return ws, result
+
+
+def run(args) -> int:
+    _, result = plan_and_write(args)
+    if result.selected is None:
+        print(f"sting-sim: {result.failure_summary()}", file=sys.stderr)
+        return NO_FEASIBLE_EXIT
+    return 0

@@ -106,6 +106,9 @@ def load_scenario(path) -> Scenario:
     """Read and type-check a scenario TOML file (the query's semantic checks happen in planner.workspace)."""
     path = Path(path)
     data = read_toml(path, "scenario")
+    if data.get("schema", SCHEMA) != SCHEMA:
+        hint = "; it is a 3-D scenario: use `sting-sim plan3d`" if data["schema"] == "sting-scenario3d/1" else ""
+        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
     unknown = set(data) - set(_TOP)
     if unknown:
         raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")
@@ -115,9 +118,6 @@ def load_scenario(path) -> Scenario:
     for key in _REQUIRED:
         if key not in data:
             raise InputError(f"{path}: missing '{key}'")
-    if data.get("schema", SCHEMA) != SCHEMA:
-        hint = "; it is a 3-D scenario: use `sting-sim plan3d`" if data["schema"] == "sting-scenario3d/1" else ""
-        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
     start, target, fan = (_section(data, k, path) for k in ("start", "target", "fan"))
     weights, solver = _section(data, "weights", path), _section(data, "solver", path)
     kappas = fan.get("arrival_kappas")

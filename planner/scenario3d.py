@@ -72,6 +72,9 @@ def load_scenario_3d(path) -> Scenario3D:
     """Read and type-check a 3-D scenario TOML file."""
     path = Path(path)
     data = read_toml(path, "3-D scenario")
+    if data.get("schema", SCHEMA) != SCHEMA:
+        hint = "; it is a 2-D scenario: use `sting-sim plan`" if data["schema"] == "sting-scenario/1" else ""
+        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
     unknown = set(data) - set(_TOP)
     if unknown:
         raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")
@@ -81,8 +84,6 @@ def load_scenario_3d(path) -> Scenario3D:
     for key in _REQUIRED:
         if key not in data:
             raise InputError(f"{path}: missing '{key}'")
-    if data.get("schema", SCHEMA) != SCHEMA:
-        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}")
     start, target, cone, weights, solver = (_section(data, k, path, _SECTIONS, _OPTIONAL)
                                             for k in ("start", "target", "cone", "weights", "solver"))
     return Scenario3D(

@@ -157,7 +157,7 @@ def _unit(v, what: str) -> np.ndarray:
     v = np.array(_numbers(v, 3, what))
     norm = float(np.linalg.norm(v))
     if not norm > 1e-9 * max(1.0, float(np.abs(v).max())) or not math.isfinite(norm):
-        raise InputError(f"{what} {tuple(v)} has no direction (zero length)")
+        raise InputError(f"{what} {_mm(v)} has no direction (zero length)")
     return v / norm
 
 

@@ -86,19 +86,22 @@ class VoxelGrid:
         raw = self.world_to_voxel(points).reshape(-1, 3)
         n = np.array(self.shape)
         v = np.clip(raw, 0.0, n - 1.0)
-        base = np.minimum(v.astype(int), np.maximum(n - 2, 0))
-        t = v - base
-        value = np.zeros(len(v))
-        g_v = np.zeros((len(v), 3))
-        for corner in np.ndindex(2, 2, 2):
-            c = np.array(corner)
-            idx = np.minimum(base + c, n - 1)
-            f = field[idx[:, 0], idx[:, 1], idx[:, 2]]
-            w = np.where(c == 1, t, 1.0 - t)  # (N, 3) per-axis weights
-            value += f * w.prod(axis=1)
-            for axis in range(3):
-                others = np.delete(w, axis, axis=1).prod(axis=1)
-                g_v[:, axis] += f * others * (1.0 if c[axis] else -1.0)
+        base = np.minimum(v.astype(np.intp), np.maximum(n - 2, 0))
+        tx, ty, tz = (v - base).T
+        strides = np.array([n[1] * n[2], n[2], 1]) * (n > 1)  # a one-voxel axis has no neighbour
+        flat = base @ np.array([n[1] * n[2], n[2], 1])
+        f = np.ravel(field)
+        (f000, f001, f010, f011, f100, f101, f110, f111) = (
+            f.take(flat + np.dot(corner, strides)) for corner in np.ndindex(2, 2, 2))
+        # along x, then y, then z; the derivatives of each stage alongside
+        a00, a01, a10, a11 = (lo + tx * (hi - lo) for lo, hi in ((f000, f100), (f001, f101), (f010, f110), (f011, f111)))
+        dx00, dx01, dx10, dx11 = f100 - f000, f101 - f001, f110 - f010, f111 - f011
+        b0, b1 = a00 + ty * (a10 - a00), a01 + ty * (a11 - a01)
+        value = b0 + tz * (b1 - b0)
+        g_v = np.empty((len(v), 3))
+        g_v[:, 0] = (dx00 + ty * (dx10 - dx00)) * (1 - tz) + (dx01 + ty * (dx11 - dx01)) * tz
+        g_v[:, 1] = (a10 - a00) * (1 - tz) + (a11 - a01) * tz
+        g_v[:, 2] = b1 - b0
         g_v[raw != v] = 0.0  # clamped: the interpolant is constant along that voxel axis
         grad = g_v @ self._inverse[:3, :3]  # rows: g_v^T A^-1 = (A^-T g_v)^T
         shape = np.shape(points)[:-1]

@@ -367,10 +367,10 @@ def _perturbation_integrals(p0, coeffs1, coeffs2, grid, G, every: int | None = N
     sums = sums * h[..., None]
     A = np.concatenate([sums[:, :, 0], sums[:, :, 1]], axis=2)  # (B, P, 2n, 3)
     C = np.concatenate([sums[:, :, 2], sums[:, :, 3]], axis=2)
-    _, df0, _, dg0 = _integrands(p0, coeffs1, coeffs2, grid[:, :1], G[:, :1])
-    _, df, _, dg = _integrands(p0, coeffs1, coeffs2, grid[:, at], G[:, at])
+    points = np.r_[0, np.arange(grid.shape[1])[at]]  # s = 0, then where the integrals are wanted
+    _, df, _, dg = _integrands(p0, coeffs1, coeffs2, grid[:, points], G[:, points])
     hh = h * h / 12
-    return A + hh * (df0 - df), C + hh * (dg0 - dg)
+    return A + hh * (df[:, :1] - df[:, 1:]), C + hh * (dg[:, :1] - dg[:, 1:])
 
 
 @dataclass(frozen=True)

@@ -23,11 +23,12 @@ from planner.batch_optimize import (CHECK_POINTS, HINGE_WEIGHT, MAX_ITER, ORDER4
                                     hinge_residuals, iterate, make_state, min_norm_step)
 from planner.cspace3d import ClearanceField3D
 from planner.optimize import BOUND_MARGIN
-from planner.path3d import pad_coeffs, positions_and_jacobian, residual_and_jacobian_3d
-from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD
+from planner.path3d import end_residuals, pad_coeffs, positions_and_jacobian, residual_and_jacobian_3d
+from planner.spiral import ACCEPT_KAPPA, ACCEPT_MM, ACCEPT_RAD, TOL_KAPPA, TOL_MM, TOL_RAD
 
 _ROW_POWERS = np.array([-1.0] * 3 + [0.0] * 2 + [1.0] * 2)  # end residual rows times L^power
 _ACCEPT = np.array([ACCEPT_MM] * 3 + [ACCEPT_RAD] * 2 + [ACCEPT_KAPPA] * 2)
+_TOL = np.array([TOL_MM] * 3 + [TOL_RAD] * 2 + [TOL_KAPPA] * 2)
 POLISH_STEPS = 8
 
 
@@ -111,17 +112,17 @@ class _Residuals3D:
         """int short^2 ds (trapezoid) of every row at z: the normalisation of its residuals."""
         rows = np.arange(len(z))
         coeffs, S = self.from_z(z, rows)
-        r_pen, _, _ = self._penetration(rows, coeffs, S)
+        r_pen, _, _, _ = self._penetration(rows, coeffs, S)
         return np.einsum("br,br->b", r_pen, r_pen)
 
     def evaluate(self, z, rows):
         coeffs, S = self.from_z(z, rows)
-        r_pen, J_pen, short = self._penetration(rows, coeffs, S)
+        r_pen, J_pen, short, end = self._penetration(rows, coeffs, S)
         r_hinge, J_hinge = self._hinges(coeffs, S)
         norm = np.sqrt(self.cost0[rows])
         r = np.concatenate([r_pen / norm[:, None], r_hinge], axis=1)
         J = np.concatenate([J_pen / norm[:, None, None], J_hinge], axis=1) * self.to_p[rows][:, None, :]
-        h, A, _ = self._end(rows, coeffs, S)
+        h, A, _ = self._scaled(rows, *end_residuals(end, *self._goal(rows)))
         return make_state(r, J, h, A, short.max(axis=1), r_hinge.max(axis=1, initial=0.0) / np.sqrt(HINGE_WEIGHT),
                           self.p.margin_mm)
 
@@ -138,6 +139,8 @@ class _Residuals3D:
         for _ in range(POLISH_STEPS):
             coeffs, S = self.from_z(z, rows)
             h, A, _ = self._end(rows, coeffs, S)
+            if np.all(np.abs(h / self.row_scale[rows]) <= _TOL):
+                break
             z += min_norm_step(A, h)
         coeffs, S = self.from_z(z, rows)
         r, _, alignment = residual_and_jacobian_3d(*self._start(rows), coeffs[:, 0], coeffs[:, 1], S,
@@ -153,13 +156,17 @@ class _Residuals3D:
 
     def _end(self, rows, coeffs, S):
         """The scaled end-point residual h (R, 7), its Jacobian in z (R, 7, 2n+1), alignment (R,)."""
-        r, J, alignment = residual_and_jacobian_3d(*self._start(rows), coeffs[:, 0], coeffs[:, 1], S, *self._goal(rows))
+        return self._scaled(rows, *residual_and_jacobian_3d(*self._start(rows), coeffs[:, 0], coeffs[:, 1], S,
+                                                             *self._goal(rows)))
+
+    def _scaled(self, rows, r, J, alignment):
         scale = self.row_scale[rows]
         return r * scale, J * scale[:, :, None] * self.to_p[rows][:, None, :], alignment
 
     def _penetration(self, rows, coeffs, S):
-        """r_j = sqrt(S w_j) short_j at the trapezoid points, dr/dp (R, M+1, 2n+1) and short."""
-        points, dp = positions_and_jacobian(*self._start(rows), coeffs[:, 0], coeffs[:, 1], S, self.M)
+        """r_j = sqrt(S w_j) short_j at the trapezoid points, dr/dp (R, M+1, 2n+1), short, and the
+        end state of the same integration."""
+        points, dp, end = positions_and_jacobian(*self._start(rows), coeffs[:, 0], coeffs[:, 1], S, self.M, with_end=True)
         R, m1 = points.shape[:2]
         sd, grad = self.p.field.signed_with_gradient(points.reshape(-1, 3))
         sd, grad = sd.reshape(R, m1), grad.reshape(R, m1, 3)
@@ -168,7 +175,7 @@ class _Residuals3D:
         g = np.where((short > 0)[..., None], grad, 0.0) * root[..., None]
         J = -np.einsum("bjd,bjdz->bjz", g, dp)
         J[..., -1] += short * np.sqrt(self.omega) / (2 * np.sqrt(S[:, None]))
-        return root * short, J, short
+        return root * short, J, short, end
 
     def _hinges(self, coeffs, S):
         """The bound hinges of |kappa| and |kappa'| at the check points and their Jacobian in p:

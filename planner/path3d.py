@@ -403,8 +403,13 @@ def end_state_and_jacobian_3d(p0, R0, coeffs1, coeffs2, length) -> EndState3D:
     grid = _uniform_grid(length, _steps_for(length))
     G = _poses_on_grid(p0, R0, coeffs1, coeffs2, grid)
     A, C = _perturbation_integrals(p0, coeffs1, coeffs2, grid, G)
-    A, C = A[:, 0], C[:, 0]  # (B, 2n, 3)
-    p, R = G[:, -1, :3, 3], G[:, -1, :3, :3]
+    return _end_state(p0, coeffs1, coeffs2, length, G[:, -1], A[:, 0], C[:, 0])
+
+
+def _end_state(p0, coeffs1, coeffs2, length, G_end, A, C) -> EndState3D:
+    """The EndState3D of end poses G_end (B, 4, 4) and the perturbation integrals to S, A and C (B, 2n, 3)."""
+    n = coeffs1.shape[1] - 1
+    p, R = G_end[:, :3, 3], G_end[:, :3, :3]
     B = len(length)
     dphi = np.empty((B, 3, 2 * n + 1))
     dp = np.empty((B, 3, 2 * n + 1))
@@ -431,13 +436,14 @@ def _end_curvature_and_jacobian(coeffs1, coeffs2, length):
     return kappa, J
 
 
-def positions_and_jacobian(p0, R0, coeffs1, coeffs2, length, M: int):
+def positions_and_jacobian(p0, R0, coeffs1, coeffs2, length, M: int, with_end: bool = False):
     """Positions at s_j = S j / M (j = 0 .. M) and their Jacobian, for the penetration optimiser.
 
     p0 (B, 3) [mm], R0 (B, 3, 3), coeffs1, coeffs2 (B, n+1) padded, length (B,) S [mm]. Returns
     p (B, M+1, 3) [mm, world] and dp_dz (B, M+1, 3, 2n+1) with z = [c1_1..c1_n, c2_1..c2_n, S]
     (the S column includes the move of s_j = S j / M). Each interval is integrated in
-    ceil(max S / (M STEP_MM)) equal steps.
+    ceil(max S / (M STEP_MM)) equal steps. With `with_end`, the EndState3D from the same
+    integration is returned third (what end_state_and_jacobian_3d gives, to integration error).
     """
     length = np.asarray(length, float)
     n = coeffs1.shape[1] - 1
@@ -452,6 +458,8 @@ def positions_and_jacobian(p0, R0, coeffs1, coeffs2, length, M: int):
     J = np.empty((B, M + 1, 3, 2 * n + 1))
     J[..., :-1] = (cross(A, (p - p0[:, None])[:, :, None, :]) - C).transpose(0, 1, 3, 2)
     J[..., -1] = Gj[..., :3, 0] * (np.arange(M + 1) / M)[None, :, None]
+    if with_end:
+        return p, J, _end_state(p0, coeffs1, coeffs2, length, G[:, -1], A[:, -1], C[:, -1])
     return p, J
 
 
@@ -477,15 +485,19 @@ def residual_and_jacobian_3d(p0, R0, coeffs1, coeffs2, length, goal_p, goal_T, g
     goal_p (B, 3) [mm], goal_T (B, 3) unit, goal_kappa (B, 2) [1/mm], world frame.
     Returns (r (B, 7), J (B, 7, 2n+1), alignment (B,)).
     """
-    end = end_state_and_jacobian_3d(p0, R0, coeffs1, coeffs2, length)
+    return end_residuals(end_state_and_jacobian_3d(p0, R0, coeffs1, coeffs2, length), goal_p, goal_T, goal_kappa)
+
+
+def end_residuals(end: EndState3D, goal_p, goal_T, goal_kappa):
+    """residual_and_jacobian_3d's (r, J, alignment) from an EndState3D already computed."""
     g1, g2 = goal_basis(goal_T)
     T = end.R[:, :, 0]
-    r = np.empty((len(length), 7))
+    r = np.empty((len(T), 7))
     r[:, :3] = end.p - goal_p
     r[:, 3] = np.einsum("bi,bi->b", T, g1)
     r[:, 4] = np.einsum("bi,bi->b", T, g2)
     r[:, 5:] = end.kappa - goal_kappa
-    J = np.empty((len(length), 7) + end.dp_dz.shape[2:])
+    J = np.empty((len(T), 7) + end.dp_dz.shape[2:])
     J[:, :3] = end.dp_dz
     dT = cross(end.dphi_dz.transpose(0, 2, 1), T[:, None, :])  # (B, 2n+1, 3): delta T = delta phi x T
     J[:, 3] = np.einsum("bzi,bi->bz", dT, g1)

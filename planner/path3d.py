@@ -347,7 +347,7 @@ def _perturbation_integrals(p0, coeffs1, coeffs2, grid, G, every: int | None = N
     h/2 (f_a + f_b) + h²/12 (f'_a - f'_b) per step (exact for cubics, error h^5 f^(4) / 720):
     on a uniform grid the derivative terms telescope to h²/12 (f'(0) - f'(s))."""
     h = (grid[:, 1] - grid[:, 0])[:, None, None, None]
-    T, N1, N2 = G[..., :3, 0], G[..., :3, 1], G[..., :3, 2]
+    N1, N2 = G[..., :3, 1], G[..., :3, 2]
     d = G[..., :3, 3] - p0[:, None, :]
     n = coeffs1.shape[1] - 1
     pw = grid[..., None] ** np.arange(1, n + 1)  # (B, K+1, n)
@@ -399,7 +399,6 @@ def end_state_and_jacobian_3d(p0, R0, coeffs1, coeffs2, length) -> EndState3D:
     integration error (~1e-12 mm).
     """
     length = np.asarray(length, float)
-    n = coeffs1.shape[1] - 1
     grid = _uniform_grid(length, _steps_for(length))
     G = _poses_on_grid(p0, R0, coeffs1, coeffs2, grid)
     A, C = _perturbation_integrals(p0, coeffs1, coeffs2, grid, G)

@@ -6,14 +6,19 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.names import FEASIBLE
+from planner.path3d import pad_coeffs, sample_batch_3d
 from planner.planfile3d import plan3d_record
 from planner.workspace import plan
 from planner.workspace3d import Workspace3D
 from sting_sim.cli.args import parse_floats
 from sting_sim.cli.plan import NO_FEASIBLE_EXIT
+
+DRAW_SPACING_MM = 1.0  # candidates drawn as polylines of 1 mm segments
 
 
 def prepare(args):
@@ -65,11 +70,32 @@ def write_outputs(ws: Workspace3D, result, batch) -> list[str]:
     """plan3d.json, plan3d.png and plan3d.html into the batch folder; the file names."""
     from sting_sim import figures3d, scene3d
 
+    q = result.query
     record = {**plan3d_record(result, ws.volume, ws.probe, ws.name), "run_id": batch.run_id}
-    figures3d.plan3d_figure_from_result(result, ws.volume, batch.dir / "plan3d.png", title=f"{ws.name}: 3-D plan")
-    scene3d.write_plan3d_html_from_result(batch.dir / "plan3d.html", result, ws.volume)
+    drawn = [c for c in result.candidates if c.path is not None]
+    items = list(zip(_polylines([c.path for c in drawn]), [c.status for c in drawn]))
+    chosen = result.selected_candidate
+    selected = None if chosen is None else drawn.index(chosen)
+    smp = None if chosen is None else chosen.path.sample(DRAW_SPACING_MM / 4)
+    figures3d.plan3d_figure(
+        ws.volume, None if smp is None else smp.s, None if smp is None else smp.p,
+        None if smp is None else np.column_stack([smp.kappa1, smp.kappa2]), items, q.start_p, q.target_p,
+        batch.dir / "plan3d.png", title=f"{ws.name}: 3-D plan, {q.method} method", kappa_max=q.kappa_max,
+        dkappa=None if smp is None else np.column_stack([np.gradient(smp.kappa1, smp.s), np.gradient(smp.kappa2, smp.s)]),
+        dkappa_max=q.dkappa_max, run_id=batch.run_id)
+    scene3d.write_plan3d_html(batch.dir / "plan3d.html", ws.volume, items, selected, q.start_p, q.target_p)
     atomic_write_json(batch.dir / "plan3d.json", record)
     return ["plan3d.json", "plan3d.png", "plan3d.html"]
+
+
+def _polylines(paths) -> list[np.ndarray]:
+    """Each 3-D path sampled every <= DRAW_SPACING_MM, in one batched integration."""
+    if not paths:
+        return []
+    c1, c2 = pad_coeffs([p.coeffs1 for p in paths], [p.coeffs2 for p in paths])
+    _, points, _ = sample_batch_3d(np.array([p.p0 for p in paths]), np.array([p.R0 for p in paths]), c1, c2,
+                                   np.array([p.length for p in paths]), DRAW_SPACING_MM)
+    return list(points)  # rows padded with their end point: harmless in a drawing
 
 
 def plan_and_write(args):

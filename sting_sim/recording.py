@@ -94,6 +94,20 @@ def _add_cspace_outline(meshcat, field_):
         meshcat.SetLine(f"/cspace/{i}", _xz(x, y, DEPTH["cspace"]), 2.0, Rgba(1.0, 0.4, 0.8, 1))
 
 
+def quiet_meshcat() -> Meshcat:
+    """A Meshcat on any free port (so runs can share a machine), opened without its INFO line:
+    it only builds a scene for StaticHtml(), its server is never used."""
+    params = MeshcatParams()
+    params.port = 0
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)
+    try:
+        return Meshcat(params)
+    finally:
+        drake_log.setLevel(level)
+
+
 def write_recording(html_path, riskmap, field_, candidates, selected, log, probe_diameter_mm, window,
                     target_at=None):
     """Build the scene and the animation and save Meshcat's StaticHtml() atomically. With on-line
@@ -103,13 +117,7 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
     candidates: [(status, x, y)] in mm; selected: (x, y) of the selected path or None;
     log: a SimLog; window: (x0, x1, y0, y1) [mm] in the planner frame, shown whole and centred in the
     browser pane at any size (the longer side of the pane shows more of the map around it)."""
-    params = MeshcatParams()
-    params.port = 0  # any free port, so runs can share a machine
-    drake_log = logging.getLogger("drake")
-    level = drake_log.level
-    drake_log.setLevel(logging.WARNING)  # Meshcat announces its (unused) server at INFO level
-    meshcat = Meshcat(params)
-    drake_log.setLevel(level)
+    meshcat = quiet_meshcat()
     with tempfile.TemporaryDirectory() as tmp:
         _add_map(meshcat, riskmap, Path(tmp))
         _add_cspace_outline(meshcat, field_)

@@ -51,11 +51,17 @@ def save_figure(fig, path, run_id: str | None = None) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def draw_levels(ax, levels, extent, origin: str = "upper") -> None:
+    """Risk levels (uint8 image) in grey, black Accessible .. white Avoid, over `extent` (left,
+    right, bottom, top) [mm]; `origin` "upper" when row 0 is the top (PNG order), "lower" when
+    it is the bottom."""
+    ax.imshow(levels, cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest", origin=origin)
+
+
 def draw_map(ax, riskmap, field_, window=None) -> None:
     """Risk levels in grey (black Accessible .. white Avoid), the configuration-space outline
     (Avoid dilated by D_c) dashed, mm axes; `window` = (x0, x1, y0, y1) mm zooms in."""
-    ax.imshow(riskmap.levels, cmap="gray", vmin=0, vmax=255, extent=riskmap.grid.extent_mm(),
-              interpolation="nearest")
+    draw_levels(ax, riskmap.levels, riskmap.grid.extent_mm())
     x, y = riskmap.grid.pixel_centre(*np.mgrid[0 : riskmap.levels.shape[0], 0 : riskmap.levels.shape[1]])
     ax.contour(x, y, field_.cspace.astype(float), levels=[0.5], colors="#ff66cc", linewidths=0.8,
                linestyles="--")

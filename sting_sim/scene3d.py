@@ -8,17 +8,15 @@ far plane of CAMERA_FAR_MM, aimed at the middle of the path from a distance at w
 brain fits the view (see _frame_camera). Meshcat's grid and axes, sized for metres, are hidden.
 """
 
-from dataclasses import dataclass
-
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
 from planner.io import atomic_write_bytes
-from planner.names import FEASIBLE, STATUSES
 from planner.volume import RiskVolume
 from sting_sim.anatomy3d import Anatomy, SurfaceMesh, anatomy_meshes
+from sting_sim.figures3d import Candidate3D, as_candidates
 from sting_sim.recording import FPS, PLAYBACK_SPEEDUP, STATUS_RGBA, quiet_meshcat
 
 BRAIN_RGBA = Rgba(1.0, 0.75, 0.68, 0.2)
@@ -39,37 +37,13 @@ TRACE_SEGMENTS = 120
 TRACE_SPACING_MM = 0.5  # the travelled trace is resampled to about this spacing
 CAMERA_FOV_DEG = 40.0
 CAMERA_NEAR_MM, CAMERA_FAR_MM = 1.0, 10000.0
+CAMERA_ELEVATION = 0.35  # tan of the angle the camera looks down by, on top of the view across the chord
 FRAME_MARGIN = 1.08  # the camera stands this much farther back than where the brain just fits
 
 
-@dataclass(frozen=True)
-class Candidate3D:
-    """A candidate centreline to draw: `p` (N, 3) world [mm] and its status (one of
-    planner.names.STATUSES), or just whether it is feasible (True / False)."""
-
-    p: np.ndarray
-    status: str | bool
-
-    @property
-    def rgba(self) -> Rgba:
-        if isinstance(self.status, (bool, np.bool_)):
-            return STATUS_RGBA[FEASIBLE] if self.status else INFEASIBLE_RGBA
-        return STATUS_RGBA[self.status]
-
-    @property
-    def feasible(self) -> bool:
-        return self.status is True or self.status == FEASIBLE
-
-
-def as_candidates(candidates) -> list[Candidate3D]:
-    """Candidate3D items from Candidate3D or (p (N, 3) [mm], status-or-feasible) pairs."""
-    out = []
-    for c in candidates:
-        c = c if isinstance(c, Candidate3D) else Candidate3D(np.asarray(c[0], float), c[1])
-        if not isinstance(c.status, (bool, np.bool_)) and c.status not in STATUSES:
-            raise ValueError(f"a candidate's status is a bool or one of {STATUSES}, got {c.status!r}")
-        out.append(c)
-    return out
+def candidate_rgba(c: Candidate3D) -> Rgba:
+    """The Meshcat colour of a candidate: recording.STATUS_RGBA by status, INFEASIBLE_RGBA for a bare False."""
+    return STATUS_RGBA.get(c.label, INFEASIBLE_RGBA)
 
 
 def _columns(points) -> np.ndarray:
@@ -133,8 +107,8 @@ def _add_markers(meshcat: Meshcat, start, target) -> None:
 def camera_pose(anatomy: Anatomy, focus_points) -> tuple[np.ndarray, np.ndarray]:
     """(camera position, look-at point), world [mm]: looking at the point halfway between the
     middle of `focus_points` (N, 3) (the path) and the brain's centre from where the whole brain surface fits a CAMERA_FOV_DEG view, across the
-    entry-to-target chord (the path's bends show) from the entry's side of the brain, a little
-    from above."""
+    entry-to-target chord (the path's bends show) from the entry's side of the brain, then
+    raised by CAMERA_ELEVATION (a little from above)."""
     focus = np.asarray(focus_points, float)
     brain = anatomy.brain.vertices_mm
     centre = (brain.min(axis=0) + brain.max(axis=0)) / 2
@@ -144,10 +118,10 @@ def camera_pose(anatomy: Anatomy, focus_points) -> tuple[np.ndarray, np.ndarray]
     side = focus[0] - centre
     side[2] = 0.0
     side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-9 else np.array([1.0, 0.0, 0.0])
-    view = side + np.array([0.0, 0.0, 0.6])
-    view -= chord * (view @ chord)
+    view = side - chord * (side @ chord)
     if np.linalg.norm(view) < 1e-6:  # a path along the chosen view: look from the front instead
         view = np.array([0.0, 1.0, 0.0]) - chord * chord[1]
+    view = view / np.linalg.norm(view) + [0.0, 0.0, CAMERA_ELEVATION]
     view /= np.linalg.norm(view)
     towards_camera = (brain - target) @ view
     off_axis = np.linalg.norm(brain - target - towards_camera[:, None] * view, axis=1)
@@ -186,7 +160,7 @@ def write_plan3d_html(path, volume: RiskVolume, candidates, selected: int | None
     meshcat = quiet_meshcat()
     _add_anatomy(meshcat, anatomy)
     for i, c in sorted(enumerate(candidates), key=lambda ic: ic[1].feasible):
-        meshcat.SetLine(f"/candidates/{i}", _columns(c.p), 1.0, c.rgba)
+        meshcat.SetLine(f"/candidates/{i}", _columns(c.p), 1.0, candidate_rgba(c))
     focus = [np.asarray(start, float)[:3], np.asarray(target, float)[:3]]
     if selected is not None:
         v, f = tube(candidates[selected].p, SELECTED_RADIUS_MM)

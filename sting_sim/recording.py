@@ -167,8 +167,11 @@ def _add_replans(meshcat, replans):
                         SUPERSEDED_RGBA)
 
 
-def _animate_replans(meshcat, replans):
-    times = [r["t"] / PLAYBACK_SPEEDUP for r in replans if r["status"] == "replanned"]
+def animate_replans(meshcat, times_s) -> None:
+    """Replanned path i (meshcat paths /replans/i/current and /replans/i/superseded) appears at
+    run time times_s[i] [s] and fades once the next one supersedes it (playback PLAYBACK_SPEEDUP
+    times faster); call between StartRecording and StopRecording."""
+    times = [t / PLAYBACK_SPEEDUP for t in times_s]
     for i, t in enumerate(times):
         nxt = times[i + 1] if i + 1 < len(times) else None
         meshcat.SetProperty(f"/replans/{i}/current", "visible", False, 0.0)
@@ -193,7 +196,7 @@ def _animate(meshcat, log, probe_diameter_mm, target_at=None):
         v, f = _ribbon(log.x[a:b], log.y[a:b], probe_diameter_mm, DEPTH["body"])
         meshcat.SetTriangleMesh(f"/body/{j}", v, f, Rgba(1.0, 0.55, 0.1, 0.55))
     meshcat.StartRecording(FPS, False)
-    _animate_replans(meshcat, log.replans)
+    animate_replans(meshcat, [r["t"] for r in log.replans if r["status"] == "replanned"])
     duration = log.t[-1] / PLAYBACK_SPEEDUP
     for j in range(BODY_SEGMENTS):
         meshcat.SetProperty(f"/body/{j}", "visible", False, 0.0)

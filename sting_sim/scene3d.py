@@ -4,8 +4,9 @@ file (Meshcat's StaticHtml: the viewer's JavaScript and every mesh inline, nothi
 Everything is drawn in the world frame of `planner.frame3d` (NIfTI RAS+ mm: x Right, y Anterior,
 z Superior), which Meshcat shows as it is (Drake's Meshcat world is z-up). Meshcat's default
 camera clips beyond 100 units and would cut a brain in mm, so the camera is replaced by one with a
-far plane of CAMERA_FAR_MM, aimed at the middle of the path from a distance at which the whole
-brain fits the view (see _frame_camera). Meshcat's grid and axes, sized for metres, are hidden.
+far plane of CAMERA_FAR_MM, aimed halfway between the middle of the path and the brain's centre
+from a distance at which the whole brain fits the view (camera_pose); its point lights are moved
+out likewise (_frame_camera). Meshcat's grid and axes, sized for metres, are hidden.
 """
 
 import numpy as np
@@ -17,7 +18,8 @@ from planner.io import atomic_write_bytes
 from planner.volume import RiskVolume
 from sting_sim.anatomy3d import Anatomy, SurfaceMesh, anatomy_meshes
 from sting_sim.figures3d import Candidate3D, as_candidates
-from sting_sim.recording import FPS, PLAYBACK_SPEEDUP, STATUS_RGBA, quiet_meshcat
+from sting_sim.recording import (FPS, PLAYBACK_SPEEDUP, REPLAN_RGBA, STATUS_RGBA, SUPERSEDED_RGBA, animate_replans,
+                                 quiet_meshcat)
 
 BRAIN_RGBA = Rgba(1.0, 0.75, 0.68, 0.2)
 VENTRICLE_RGBA = Rgba(0.3, 0.6, 1.0, 0.6)
@@ -27,7 +29,6 @@ PLANNED_RGBA = Rgba(0.0, 0.9, 1.0, 0.9)
 TRACE_RGBA = Rgba(1.0, 0.55, 0.1, 0.6)
 TIP_RGBA = Rgba(1.0, 0.15, 0.15, 1)
 START_RGBA, TARGET_RGBA = Rgba(1, 1, 1, 1), Rgba(1.0, 0.9, 0.0, 1)
-REPLAN_RGBA, SUPERSEDED_RGBA = Rgba(0.85, 0.1, 0.85, 1), Rgba(0.85, 0.1, 0.85, 0.25)
 SELECTED_RADIUS_MM = 0.8
 PLANNED_RADIUS_MM = 0.4
 MARKER_RADIUS_MM = 2.0
@@ -180,15 +181,10 @@ def tip_pose(p, quaternion_wxyz, length_mm: float) -> RigidTransform:
     return RigidTransform(RotationMatrix(np.column_stack([N1, N2, T])), np.asarray(p, float) - T * length_mm / 2)
 
 
-def _trace_bounds(s: np.ndarray) -> np.ndarray:
-    """Indices of the log splitting the travelled trace into TRACE_SEGMENTS equal-time pieces."""
-    return np.linspace(0, len(s) - 1, TRACE_SEGMENTS + 1).astype(int)
-
-
 def _add_trace(meshcat: Meshcat, log_p: np.ndarray, radius_mm: float) -> np.ndarray:
     """The travelled trace as TRACE_SEGMENTS tubes (hidden until the animation reaches them);
     returns the log index at which each one is complete."""
-    bounds = _trace_bounds(log_p)
+    bounds = np.linspace(0, len(log_p) - 1, TRACE_SEGMENTS + 1).astype(int)  # equal-time pieces
     ends = np.full(TRACE_SEGMENTS, -1)
     for j in range(TRACE_SEGMENTS):
         piece = log_p[bounds[j] : bounds[j + 1] + 1]
@@ -210,17 +206,6 @@ def _add_replans(meshcat: Meshcat, replans) -> list[float]:
     return [float(t) for t, _ in replans]
 
 
-def _animate_replans(meshcat: Meshcat, times: list[float]) -> None:
-    """Shown at its replan time, faded once the next replan supersedes it (playback time)."""
-    for i, t in enumerate(times):
-        meshcat.SetProperty(f"/replans/{i}/current", "visible", False, 0.0)
-        meshcat.SetProperty(f"/replans/{i}/superseded", "visible", False, 0.0)
-        meshcat.SetProperty(f"/replans/{i}/current", "visible", True, t / PLAYBACK_SPEEDUP)
-        if i + 1 < len(times):
-            meshcat.SetProperty(f"/replans/{i}/current", "visible", False, times[i + 1] / PLAYBACK_SPEEDUP)
-            meshcat.SetProperty(f"/replans/{i}/superseded", "visible", True, times[i + 1] / PLAYBACK_SPEEDUP)
-
-
 def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_quaternion,
                            probe_diameter_mm: float, replans=(), anatomy: Anatomy | None = None) -> None:
     """recording3d.html: brain and ventricles semi-transparent, the planned path, and the probe
@@ -231,7 +216,7 @@ def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_
     planned: (N, 3) world [mm]; log_t (K,) [s] increasing; log_p (K, 3) world [mm];
     log_quaternion (K, 4) (w, x, y, z) of R = [T N1 N2]; replans: (t [s], p (N, 3) [mm]) of each
     replanned path, shown from its time on and faded once superseded."""
-    log_t, log_p = np.asarray(log_t, float), np.asarray(log_p, float)
+    planned, log_t, log_p = np.asarray(planned, float), np.asarray(log_t, float), np.asarray(log_p, float)
     log_q = np.asarray(log_quaternion, float)
     anatomy = anatomy or anatomy_meshes(volume)
     meshcat = quiet_meshcat()
@@ -244,7 +229,7 @@ def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_
     tip_length = TIP_LENGTH_DIAMETERS * probe_diameter_mm
     meshcat.SetObject("/tip", Cylinder(probe_diameter_mm / 2, tip_length), TIP_RGBA)
     meshcat.StartRecording(FPS, False)
-    _animate_replans(meshcat, times)
+    animate_replans(meshcat, [t - log_t[0] for t in times])
     for j in np.flatnonzero(ends >= 0):
         meshcat.SetProperty(f"/trace/{j}", "visible", False, 0.0)
         meshcat.SetProperty(f"/trace/{j}", "visible", True, (log_t[ends[j]] - log_t[0]) / PLAYBACK_SPEEDUP)

@@ -1,3 +1,4 @@
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -5,6 +6,16 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def screenshot(html: Path, png: Path, width: int, height: int, budget_ms: int = 3000) -> None:
+    """Render `html` offline in headless Chromium (its own profile beside `png`) and save a PNG."""
+    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync", "--no-first-run",
+                    f"--user-data-dir={png.parent / 'profile'}", f"--window-size={width},{height}",
+                    f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", html.as_uri()],
+                   capture_output=True, timeout=120)
 
 
 def run_cli(*args, cwd=None):

@@ -12,6 +12,7 @@ from pydrake.math import RotationMatrix
 from scipy.spatial.transform import Rotation
 
 from planner.errors import InputError
+from tests.conftest import CHROMIUM, screenshot
 from planner.frame3d import VoxelGrid
 from planner.volume import RiskVolume
 from sting_sim.anatomy3d import anatomy_meshes, brain_mask, mask_surface, ventricle_mask
@@ -191,8 +192,8 @@ def test_recording3d_html_animates_the_tip_along_the_log_and_grows_the_trace(tmp
     x, y, z, w = tracks[".quaternion"][0]["value"]  # three.js order
     axis = RotationMatrix(Quaternion(w, x, y, z)).matrix()[:, 2]
     np.testing.assert_allclose(axis, T, atol=1e-9)
-    trace = [path for path in clips if path.startswith("/trace/")]
-    assert len(trace) >= 100
+    shown_at = [[k["time"] for k in clips[f"/trace/{j}"]["tracks"][0]["keys"] if k["value"]][0] for j in range(120)]
+    assert np.all(np.diff(shown_at) >= 0) and shown_at[-1] == pytest.approx(60, abs=1)  # frames: 20 s / 10 * 30
     assert "/replans/0/current" in clips
 
 
@@ -239,3 +240,25 @@ def test_an_unwritable_output_folder_gives_a_one_line_error(tmp_path):
         write_recording3d_html(blocker / "recording3d.html", volume, path, t, p, quaternion, 4.0)
     with pytest.raises(InputError, match="cannot write .*a_file"):
         plan3d_figure(volume, None, None, None, [], path[0], path[-1], blocker / "plan3d.png")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (installed by .ci/run)")
+def test_plan3d_html_shows_the_brain_and_the_selected_path_framed_in_chromium(tmp_path):
+    """Rendered offline: the lit brain fills most of the pane's height without leaving it (the
+    camera's far plane and lights suit mm), and the cyan selected path shows inside it."""
+    volume = _head(*OBLIQUE_FLIPPED)
+    path = _path()
+    write_plan3d_html(tmp_path / "plan3d.html", volume, [(path, True)], 0, path[0], path[-1])
+    shot = tmp_path / "shot.png"
+    screenshot(tmp_path / "plan3d.html", shot, 1200, 900)
+    image = (imread(shot)[..., :3] * 255).astype(int)
+    assert image.shape[:2] == (900, 1200)
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    brain = (r > g + 12) & (r > b + 12)  # the pinkish surface over a grey-blue background
+    rows, cols = np.nonzero(brain)
+    assert 0.5 * 900 < rows.max() - rows.min() < 900 - 4 and cols.min() > 0 and cols.max() < 1199
+    cyan = (r < 90) & (g > r + 60) & (b > r + 60)
+    assert cyan.sum() > 100
+    cyan_rows, cyan_cols = np.nonzero(cyan)
+    assert rows.min() <= cyan_rows.min() and cyan_rows.max() <= rows.max()
+    assert cols.min() <= cyan_cols.min() and cyan_cols.max() <= cols.max()

@@ -1,7 +1,6 @@
 """`sting-sim simulate` / `demo`: sim.json contract, the HTML recording, bad input."""
 
 import json
-import shutil
 import subprocess
 from types import SimpleNamespace
 
@@ -9,9 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT, assert_one_line_error
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+from tests.conftest import CHROMIUM, ROOT, assert_one_line_error, screenshot
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +67,7 @@ def test_recording_html_draws_the_scene_offline(demo, tmp_path, width, height):
     html = (out / "recording.html").read_text()
     assert "<script" in html and 'src="http' not in html  # self-contained
     shot = tmp_path / "shot.png"
-    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync", "--no-first-run",
-                    f"--user-data-dir={tmp_path / 'profile'}", f"--window-size={width},{height}",
-                    "--virtual-time-budget=3000", f"--screenshot={shot}", (out / "recording.html").as_uri()],
-                   capture_output=True, timeout=120)
+    screenshot(out / "recording.html", shot, width, height)
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (height, width)
     grey = img[:, :, 0].astype(int)

@@ -177,9 +177,7 @@ def _deform_chunk(out, problem: BatchProblem3D, todo, init, order, query, volume
         paths = [path(k, *v) for k, *v in zip(batch_rows, c1, c2, S)]
         return np.array([not v for v, _ in evaluate_batch_3d(paths, volume, field_, query)], bool)
 
-    width = max(len(init[i].coeffs1) for i in todo)
-    c1, c2 = (np.array([np.pad(getattr(init[i], name), (0, width - len(getattr(init[i], name)))) for i in todo])
-              for name in ("coeffs1", "coeffs2"))
+    c1, c2 = pad_coeffs([init[i].coeffs1 for i in todo], [init[i].coeffs2 for i in todo])
     outcome = optimize_batch_3d(mine, c1, c2, np.array([init[i].length for i in todo]), order, accept)
     kept = np.flatnonzero(outcome.success)
     paths = [path(k, outcome.coeffs[k, 0], outcome.coeffs[k, 1], outcome.length[k]) for k in kept]

@@ -120,11 +120,19 @@ def check_curvature(kappa, what: str) -> np.ndarray:
 
 
 def pad_coeffs(coeffs1, coeffs2):
-    """Both coefficient arrays (B, m1), (B, m2) as float (B, n+1) of the larger width, zero-padded."""
-    c1, c2 = np.atleast_2d(np.asarray(coeffs1, float)), np.atleast_2d(np.asarray(coeffs2, float))
+    """Both coefficient arrays (B, m1), (B, m2), or lists of B rows of any lengths, as float
+    (B, n+1) of the largest width, zero-padded (higher powers with coefficient 0)."""
+    c1, c2 = _rows(coeffs1), _rows(coeffs2)
     n1 = max(c1.shape[1], c2.shape[1])
     pad = lambda c: np.pad(c, ((0, 0), (0, n1 - c.shape[1])))
     return pad(c1), pad(c2)
+
+
+def _rows(coeffs) -> np.ndarray:
+    if isinstance(coeffs, np.ndarray) or not len(coeffs) or np.ndim(coeffs[0]) == 0:
+        return np.atleast_2d(np.asarray(coeffs, float))
+    width = max(len(c) for c in coeffs)
+    return np.array([np.pad(np.asarray(c, float), (0, width - len(c))) for c in coeffs])
 
 
 # ---------------------------------------------------------------------------------------------

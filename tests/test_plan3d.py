@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner import InputError, Workspace3D, plan
+from planner.bundled import MNI_RISK_VOLUME
 from planner.batch_optimize3d import BatchProblem3D, _Residuals3D
 from planner.fan3d import cone_directions
 from planner.names import FEASIBLE
@@ -140,3 +141,22 @@ def test_a_target_in_a_ventricle_is_named_inside_avoid(ws):
     inner = avoid[np.argmin(np.linalg.norm(avoid - centre, axis=1))]  # a ventricle voxel near the middle
     with pytest.raises(InputError, match="inside an obstacle"):
         ws.query(target_p=tuple(ws.volume.grid.voxel_to_world(inner[None])[0]))
+
+
+def test_the_plan3d_command_writes_its_three_files_and_exits_by_outcome(tmp_path, capsys):
+    from sting_sim.cli import main
+
+    assert main(["plan3d", "--scenario", "default3d", "--out", str(tmp_path / "ok")]) == 0
+    record = json.loads((tmp_path / "ok" / "plan3d.json").read_text())
+    end = np.array(record["path"]["p"][-1])
+    assert np.linalg.norm(end - np.array(record["target"]["p"])) <= 1e-6
+    assert (tmp_path / "ok" / "plan3d.png").stat().st_size > 50_000
+    assert (tmp_path / "ok" / "plan3d.html").stat().st_size > 1_000_000
+    assert "feasible only through the obstacle cost" in capsys.readouterr().out
+    ad_hoc = ["plan3d", "--volume", str(MNI_RISK_VOLUME), "--start", "13,-55,71,0.30,0.54,-0.79",
+              "--count", "5", "--out", str(tmp_path / "bad")]
+    assert main(ad_hoc + ["--target", "15,-5,20"]) == 2  # too close to Avoid
+    err = capsys.readouterr().err
+    assert "too close to Avoid" in err and err.count("\n") == 1
+    assert main(ad_hoc + ["--target", "28,-8,2", "--kappa-max", "0.001"]) == 3  # nothing that tight is feasible
+    assert json.loads((tmp_path / "bad" / "plan3d.json").read_text())["selected"] is None

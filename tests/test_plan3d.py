@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from planner import InputError, Workspace3D, plan
-from planner.bundled import MNI_RISK_VOLUME
 from planner.batch_optimize3d import BatchProblem3D, _Residuals3D
+from planner.bundled import MNI_RISK_VOLUME
 from planner.fan3d import cone_directions
 from planner.names import FEASIBLE
 from planner.path3d import frame_from_tangent

@@ -22,6 +22,16 @@ ProbeState = namedview("ProbeState", ["x", "y", "theta", "offset"])
 STOP_RATE = 20.0  # [1/s] end-stop: the last 0.1 mm (at 2 mm/s) of travel decays over 0.05 s
 
 
+def saturated_rate(offset: float, command: float, offset_max: float, offset_rate_max: float) -> float:
+    """The rate [mm/s] one offset mechanism delivers for a commanded rate: clipped to
+    +-offset_rate_max and, within reach of an end stop, to STOP_RATE times the travel left to
+    +-offset_max [mm] (the sat() of the module docstring)."""
+    u = min(max(float(command), -offset_rate_max), offset_rate_max)
+    if u > 0:
+        return min(u, STOP_RATE * (offset_max - offset))
+    return max(u, -STOP_RATE * (offset_max + offset))
+
+
 @dataclass(frozen=True)
 class TipParams:
     """Plant parameters: speed [mm/s], nominal gain k_offset [1/mm²], offset limit [mm],
@@ -62,11 +72,7 @@ class ProbeTip(LeafSystem):
 
     def applied_rate(self, offset: float, command: float) -> float:
         """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
-        p = self.params
-        u = min(max(float(command), -p.offset_rate_max), p.offset_rate_max)
-        if u > 0:
-            return min(u, STOP_RATE * (p.offset_max - offset))
-        return max(u, -STOP_RATE * (p.offset_max + offset))
+        return saturated_rate(offset, command, self.params.offset_max, self.params.offset_rate_max)
 
     def set_state(self, context, x, y, theta, offset):
         context.SetContinuousState([x, y, theta, offset])

@@ -75,23 +75,34 @@ class PathReference:
                            float(polyval(self._dkappa, s)))
 
     def lateral_errors(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Distance [mm] of each point to the path (for scoring a logged run): nearest sample by a
-        KD-tree, refined on the two segments that meet there. The first and last segments extend
-        as lines, so a tip a little past the end is scored by its lateral offset only, not by
-        how far it has gone on."""
+        """Distance [mm] of each point to the path (for scoring a logged run), by
+        polyline_distances over the dense samples."""
         if self._tree is None:
-            from scipy.spatial import cKDTree  # scoring only: the command line need not import it
+            self._tree = kd_tree(np.column_stack([self.x, self.y]))
+        return polyline_distances(self._tree, np.column_stack([np.asarray(x, float), np.asarray(y, float)]))
 
-            self._tree = cKDTree(np.column_stack([self.x, self.y]))
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        best, i = self._tree.query(np.column_stack([x, y]))
-        last = len(self.s) - 2
-        for j in (i - 1, i):
-            jj = np.clip(j, 0, last)
-            ax, ay = self.x[jj], self.y[jj]
-            dx, dy = self.x[jj + 1] - ax, self.y[jj + 1] - ay
-            t = ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)
-            t = np.clip(t, np.where(jj == 0, -np.inf, 0.0), np.where(jj == last, np.inf, 1.0))
-            d = np.hypot(ax + t * dx - x, ay + t * dy - y)
-            best = np.where((j >= 0) & (j <= last), np.minimum(best, d), best)
-        return best
+
+def kd_tree(vertices: np.ndarray):
+    """A KD-tree over polyline vertices (n, d) for polyline_distances."""
+    from scipy.spatial import cKDTree  # scoring only: the command line need not import it
+
+    return cKDTree(vertices)
+
+
+def polyline_distances(tree, points: np.ndarray) -> np.ndarray:
+    """Distance [mm] of each point (m, d) to the polyline through the tree's vertices (n, d), in
+    any dimension d: nearest vertex by the KD-tree, refined on the two segments that meet there.
+    The first and last segments extend as lines, so a tip a little past the end is scored by its
+    lateral offset only, not by how far it has gone on."""
+    vertices = tree.data
+    best, i = tree.query(points)
+    last = len(vertices) - 2
+    for j in (i - 1, i):
+        jj = np.clip(j, 0, last)
+        a = vertices[jj]
+        d = vertices[jj + 1] - a
+        t = np.einsum("ij,ij->i", points - a, d) / np.einsum("ij,ij->i", d, d)
+        t = np.clip(t, np.where(jj == 0, -np.inf, 0.0), np.where(jj == last, np.inf, 1.0))
+        dist = np.linalg.norm(a + t[:, None] * d - points, axis=1)
+        best = np.where((j >= 0) & (j <= last), np.minimum(best, dist), best)
+    return best

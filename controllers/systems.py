@@ -1,17 +1,21 @@
-"""Drake wrapper of the control laws: one periodic LeafSystem for any law in controllers.laws."""
+"""Drake wrappers of the control laws: PathTrackingController (2-D, any law in controllers.laws)
+and PathTrackingController3D (3-D, any law in controllers.laws3d)."""
 
 from dataclasses import dataclass
 
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from controllers.governor import governed_rate, latency_periods
+from controllers.governor import governed_rate, governed_rates, latency_periods
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
+from controllers.laws3d import LawState3D, offset_rates_command
+from controllers.so3 import quat_to_matrix
 from controllers.reference import PathReference
 
 
 REACHED = "reached the target's arc length"
 LEFT_MAP = "left the map"
+LEFT_VOLUME = "left the volume"
 END_MARGIN_MM = 1e-6
 
 
@@ -109,3 +113,55 @@ class PathTrackingController(LeafSystem):
         """Path progress [mm] in this system's context."""
         return float(context.get_discrete_state(self._state).get_value()[0])
 
+
+
+class PathTrackingController3D(LeafSystem):
+    """The 3-D twin of PathTrackingController: samples the tip pose (p, q) and the two offsets
+    every `period_s`, projects the tip onto the 3-D path (controllers.reference3d), commands the
+    offset rates [mm/s] of a controllers.laws3d law and bounds them with the vector governor
+    (controllers.governor.governed_rates), so that |offset| never leaves the clip.
+
+    Discrete state: (progress s [mm], error integral (2) [mm²], then the last max(L, 1) rate
+    vectors issued [mm/s], newest last, flattened), L = latency_periods(delay_steps). The run
+    ends once the progress reaches the path's end, or when the measured tip leaves the box
+    `bounds_mm` = (lower corner (3), upper corner (3)) [mm] (the volume's extent)."""
+
+    def __init__(self, law, reference, actuator: ActuatorModel, period_s: float, bounds_mm=None,
+                 delay_steps: int = 0):
+        super().__init__()
+        self.law, self.reference, self.actuator = law, reference, actuator
+        inf = float("inf")
+        self._lo, self._hi = bounds_mm if bounds_mm is not None else ((-inf,) * 3, (inf,) * 3)
+        self._period = period_s
+        self._latency = latency_periods(delay_steps)
+        self._pose = self.DeclareVectorInputPort("tip_pose", 7)
+        self._offset = self.DeclareVectorInputPort("offset", 2)
+        self._state = self.DeclareDiscreteState(3 + 2 * max(self._latency, 1))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("offset_rate", 2, self._calc_rate, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("progress", 1, self._calc_progress, prerequisites_of_calc={self.xd_ticket()})
+
+    def _update(self, context, discrete_state):
+        pose = self._pose.Eval(context)
+        offsets = self._offset.Eval(context)
+        x = context.get_discrete_state(self._state).get_value()
+        issued = x[3:].reshape(-1, 2)
+        err = self.reference.errors(pose[:3], quat_to_matrix(pose[3:]), x[0])
+        memory = LawState3D(x[0], x[1:3].copy())
+        kappa = self.law.curvature(err, memory, max(err.s - x[0], 0.0), self.actuator)
+        rates = offset_rates_command(kappa, self.law.feedforward_rate(err), offsets, self.actuator)
+        in_flight = issued if self._latency else ()
+        rates = governed_rates(rates, offsets, in_flight, self._period, self.actuator)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            [err.s, *memory.integral, *issued[1:].ravel(), *rates])
+        if err.s >= self.reference.length - END_MARGIN_MM:
+            return EventStatus.ReachedTermination(None, REACHED)
+        if not all(lo <= c < hi for lo, c, hi in zip(self._lo, pose[:3], self._hi)):
+            return EventStatus.ReachedTermination(None, LEFT_VOLUME)
+        return EventStatus.Succeeded()
+
+    def _calc_rate(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[-2:])
+
+    def _calc_progress(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[0])

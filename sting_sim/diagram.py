@@ -1,4 +1,4 @@
-"""Closed-loop diagram: planned path -> controller -> (delay) -> probe tip -> (sensor) -> controller."""
+"""Closed-loop diagrams, 2-D and 3-D: planned path -> controller -> (delay) -> probe tip -> (sensor) -> controller."""
 
 from dataclasses import dataclass
 
@@ -8,8 +8,9 @@ from pydrake.systems.primitives import DiscreteTimeDelay, LogVectorOutput, Vecto
 
 from controllers.laws import ActuatorModel
 from controllers.reference import PathReference
-from controllers.systems import PathTrackingController
+from controllers.systems import PathTrackingController, PathTrackingController3D
 from sting_sim.plant import PoseSensor, ProbeTip, TipParams
+from sting_sim.plant3d import PoseSensor3D, ProbeTip3D, TipParams3D
 
 
 @dataclass(frozen=True)
@@ -100,3 +101,71 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
     return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
 
+
+
+@dataclass(frozen=True)
+class Disturbances3D:
+    """The 3-D twin of Disturbances, all off by default; seeded.
+
+    gain_error: relative error of the offset-to-curvature gain, both offsets (true gain k (1 + e)).
+    kappa_disturbance (2,) [1/mm]: constant additive body-frame curvature vector.
+    noise_mm, noise_deg: std of the tracker noise on each position axis and on each axis of a
+    body-frame rotation vector.
+    delay_s: actuation delay, rounded to whole controller periods.
+    initial_error: (dx, dy, dz [mm, world], rx, ry, rz [rad, rotation vector in the start frame])
+    of the true start pose (registration error): R_true = R0 exp(hat(r)).
+    """
+
+    gain_error: float = 0.0
+    kappa_disturbance: tuple[float, float] = (0.0, 0.0)
+    noise_mm: float = 0.0
+    noise_deg: float = 0.0
+    delay_s: float = 0.0
+    initial_error: tuple[float, float, float, float, float, float] = (0.0,) * 6
+    seed: int = 0
+
+    @property
+    def noisy(self) -> bool:
+        return self.noise_mm > 0 or self.noise_deg > 0
+
+
+@dataclass(frozen=True)
+class ClosedLoop3D:
+    diagram: Diagram
+    plant: ProbeTip3D
+    controller: PathTrackingController3D
+    sensor: PoseSensor3D | None
+    loggers: dict[str, VectorLogSink]
+
+
+def build_closed_loop_3d(reference, law, actuator: ActuatorModel, tip: TipParams3D, disturbances: Disturbances3D,
+                         period_s: float, duration_s: float, bounds_mm=None) -> ClosedLoop3D:
+    """The 3-D diagram (the 2-D wiring: controller -> delay line -> tip -> sensor -> controller)
+    and its named handles; loggers record at the controller period. `bounds_mm`: (lower (3),
+    upper (3)) corners [mm] of the box the tip must stay in, None for no bound."""
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("probe_tip", ProbeTip3D(tip))
+    steps = int(round(disturbances.delay_s / period_s))
+    controller = builder.AddNamedSystem("controller", PathTrackingController3D(law, reference, actuator, period_s,
+                                                                               bounds_mm, steps))
+    sensor = None
+    pose_port = plant.GetOutputPort("tip_pose")
+    if disturbances.noisy:
+        sensor = builder.AddNamedSystem("pose_sensor", PoseSensor3D(
+            period_s, disturbances.noise_mm, np.deg2rad(disturbances.noise_deg), disturbances.seed,
+            int(duration_s / period_s) + 1))
+        builder.Connect(pose_port, sensor.get_input_port(0))
+        pose_port = sensor.GetOutputPort("measured_pose")
+    builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
+    builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
+    command = controller.GetOutputPort("offset_rate")
+    if steps > 0:
+        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, 2))
+        builder.Connect(command, delay.get_input_port())
+        command = delay.get_output_port()
+    builder.Connect(command, plant.GetInputPort("offset_rate_command"))
+    loggers = {name: LogVectorOutput(plant.GetOutputPort(name), builder, period_s)
+               for name in ("state", "curvature", "offset_rate")}
+    if sensor is not None:
+        loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
+    return ClosedLoop3D(builder.Build(), plant, controller, sensor, loggers)

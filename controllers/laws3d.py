@@ -1,0 +1,172 @@
+"""Path-tracking laws for the 3-D STING tip (plain code, no Drake): RMF errors
+(controllers.reference3d) -> a body-frame curvature-vector command (kappa1, kappa2) [1/mm].
+
+The 3-D chained form. With the tip at x = p(s) + e1 N1 + e2 N2, its tangent
+t = c T + a1 N1 + a2 N2 in the path frame, rho = 1 - kappa_ref . e, and the tip's body
+curvature kappa (its own frame [t n1 n2] has no axial twist either), differentiating along the
+tip's arc length sigma gives exactly
+
+    ds/dsigma = c / rho,   de/dsigma = a,   da/dsigma = M kappa - kappa_ref c^2 / rho,
+    dc/dsigma = m . kappa + (kappa_ref . a) c / rho,
+
+where M = Q[1:, 1:] and m = Q[0, 1:] are blocks of Q = R_ref^T R_tip. In the path's arc length
+the chained states z2 = e, z3 = de/ds = rho a / c obey dz2/ds = z3, dz3/ds = A kappa + b with
+
+    A = (rho / c)^2 (M - a m^T / c),   b = (rho / c) (drho a / c - kappa_ref c - a (kappa_ref . a) / c),
+    drho = -(dkappa_ref . e) c / rho - kappa_ref . a,
+
+so kappa = A^-1 (w - b) makes every component a double integrator, dz3_i/ds = w_i, exactly, at
+any curvature: the two planes (T, N1) and (T, N2) decouple by construction, not only at small
+errors, and each gets the 2-D law's triple pole at -omega (w = -k2 z2 - k3 z3 - k_i int z2 ds,
+gains from controllers.laws.ChainedForm). In a plane (a2 = e2 = 0, no roll) this is the 2-D
+ChainedForm term for term. It needs c > 0 (tip heading forward along the path), rho > 0 and
+A invertible; beyond (errors of tens of degrees or comparable to the radius of curvature) the
+command falls back to the PI law.
+
+The 3-D PI law is the linearisation, kappa_path = kappa_ref - k_theta e_theta - k_y e - k_i int e ds
+per plane (controllers.laws.FrenetPI's gains), expressed in the tip's body frame through the 2 x 2
+roll block M (kappa = M^-1 kappa_path), which is not small when the registration rolls the probe.
+
+Curvature safety: the command's norm is clipped at kappa_command_max (offset_rates_command) and
+controllers.governor.governed_rates bounds the offset vector's norm, in-flight commands included.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.laws import ActuatorModel, ChainedForm, FrenetPI, clamp
+from controllers.reference3d import RMFError
+
+MIN_COS = 0.2  # chained form only while the tip heads forward within ~78 deg of the path
+MIN_RHO = 0.2
+MIN_DET = 1e-3
+
+
+@dataclass
+class LawState3D:
+    """Memory of a 3-D law between samples: path progress hint [mm] and the integral of the
+    lateral error vector [mm²]."""
+
+    s: float = 0.0
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """v scaled down to norm <= limit (unchanged within)."""
+    n = float(np.hypot(v[0], v[1]))
+    return v if n <= limit else v * (limit / n)
+
+
+def _integrate(state: LawState3D, e: np.ndarray, ds: float, saturated: bool, limit: float) -> None:
+    """Anti-windup by conditional integration: the integral stops while the command is clipped."""
+    if not saturated:
+        state.integral = clip_norm(state.integral + e * ds, limit)
+
+
+def _roll_block_inverse(Q: np.ndarray) -> np.ndarray:
+    M = Q[1:, 1:]
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    if abs(det) < MIN_DET:
+        return np.eye(2)
+    return np.array([[M[1, 1], -M[0, 1]], [-M[1, 0], M[0, 0]]]) / det
+
+
+@dataclass(frozen=True)
+class Feedforward3D:
+    """The planned curvature vector at the projected progress: the open-loop reference."""
+
+    name: str = "feedforward"
+
+    def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        return err.kappa_ref.copy()
+
+    def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        return err.dkappa_ref
+
+    def gains(self) -> dict:
+        return {}
+
+
+@dataclass(frozen=True)
+class FrenetPI3D:
+    """FrenetPI per plane in the path frame, rotated into the tip's body frame by the roll block."""
+
+    omega: float = 0.05
+    name: str = "pi"
+
+    def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        g = FrenetPI(self.omega).gains()
+        kappa_path = err.kappa_ref - g["k_theta"] * err.angular - g["k_y"] * err.e - g["k_i"] * state.integral
+        kappa = _roll_block_inverse(err.Q) @ kappa_path
+        saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
+        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / g["k_i"])
+        return kappa
+
+    def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        return _roll_block_inverse(err.Q) @ err.dkappa_ref
+
+    def gains(self) -> dict:
+        return FrenetPI(self.omega).gains()
+
+
+@dataclass(frozen=True)
+class ChainedForm3D:
+    """The exact 3-D chained form of the module docstring, ChainedForm's gains per plane."""
+
+    omega: float = 0.05
+    name: str = "chained"
+
+    def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        g = ChainedForm(self.omega).gains()
+        kappa = self.exact(err, state.integral, g)
+        if kappa is None:  # outside the chained form's domain: its linearisation
+            kappa = FrenetPI3D(self.omega).curvature(err, LawState3D(state.s, state.integral.copy()), 0.0, act)
+        saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
+        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / g["k_i"])
+        return kappa
+
+    @staticmethod
+    def exact(err: RMFError, integral: np.ndarray, g: dict) -> np.ndarray | None:
+        """kappa = A^-1 (w - b), or None where the map is not defined (see the module docstring)."""
+        Q, e, kr, dkr = err.Q, err.e, err.kappa_ref, err.dkappa_ref
+        c, a = Q[0, 0], Q[1:, 0]
+        rho = 1.0 - float(kr @ e)
+        if c < MIN_COS or rho < MIN_RHO:
+            return None
+        z3 = rho * a / c
+        w = -g["k2"] * e - g["k3"] * z3 - g["k_i"] * integral
+        drho = -float(dkr @ e) * c / rho - float(kr @ a)
+        A = (rho / c) ** 2 * (Q[1:, 1:] - np.outer(a, Q[0, 1:]) / c)
+        b = (rho / c) * (drho * a / c - kr * c - a * float(kr @ a) / c)
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        if abs(det) < MIN_DET:
+            return None
+        r = w - b
+        return np.array([A[1, 1] * r[0] - A[0, 1] * r[1], A[0, 0] * r[1] - A[1, 0] * r[0]]) / det
+
+    def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        return _roll_block_inverse(err.Q) @ err.dkappa_ref
+
+    def gains(self) -> dict:
+        return ChainedForm(self.omega).gains()
+
+
+def offset_rates_command(kappa_cmd: np.ndarray, dkappa_ff: np.ndarray, offsets, act: ActuatorModel) -> list[float]:
+    """Offset rates [mm/s] that servo the offsets to kappa_cmd / k_offset, the command's norm
+    first clipped at kappa_command_max: the feedforward rates v dkappa/ds / k_offset plus the
+    offset errors over the servo time constant, each held to the rate limit (the vector twin of
+    controllers.laws.offset_rate_command)."""
+    target = clip_norm(np.asarray(kappa_cmd, float), act.kappa_command_max) / act.k_offset
+    return [clamp(act.speed * dkappa_ff[i] / act.k_offset + (target[i] - offsets[i]) / act.time_constant_s,
+                  act.offset_rate_max) for i in range(2)]
+
+
+LAWS3D = {"feedforward": Feedforward3D, "pi": FrenetPI3D, "chained": ChainedForm3D}
+
+
+def make_law3d(name: str, omega: float | None = None):
+    """A 3-D law by name (feedforward, pi, chained; the 2-D names); `omega` [rad/mm] sets the
+    feedback bandwidth."""
+    cls = LAWS3D[name]
+    return cls() if omega is None or cls is Feedforward3D else cls(omega=omega)

@@ -32,6 +32,7 @@ controllers.governor.governed_rates bounds the offset vector's norm, in-flight c
 """
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -96,7 +97,7 @@ class FrenetPI3D:
     name: str = "pi"
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
-        g = FrenetPI(self.omega).gains()
+        g = self._gains
         kappa_path = err.kappa_ref - g["k_theta"] * err.angular - g["k_y"] * err.e - g["k_i"] * state.integral
         kappa = _roll_block_inverse(err.Q) @ kappa_path
         saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
@@ -109,6 +110,10 @@ class FrenetPI3D:
     def gains(self) -> dict:
         return FrenetPI(self.omega).gains()
 
+    @cached_property
+    def _gains(self) -> dict:
+        return self.gains()
+
 
 @dataclass(frozen=True)
 class ChainedForm3D:
@@ -118,7 +123,7 @@ class ChainedForm3D:
     name: str = "chained"
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
-        g = ChainedForm(self.omega).gains()
+        g = self._gains
         kappa = self.exact(err, state.integral, g)
         if kappa is None:  # outside the chained form's domain: its linearisation
             kappa = FrenetPI3D(self.omega).curvature(err, LawState3D(state.s, state.integral.copy()), 0.0, act)
@@ -150,6 +155,10 @@ class ChainedForm3D:
 
     def gains(self) -> dict:
         return ChainedForm(self.omega).gains()
+
+    @cached_property
+    def _gains(self) -> dict:
+        return self.gains()
 
 
 def offset_rates_command(kappa_cmd: np.ndarray, dkappa_ff: np.ndarray, offsets, act: ActuatorModel) -> list[float]:

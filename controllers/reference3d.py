@@ -76,34 +76,38 @@ class PathReference3D:
         p = self.p[i] + sigma * Ri[:, 0] + 0.5 * sigma * sigma * (self.kappa[i, 0] * Ri[:, 1] + self.kappa[i, 1] * Ri[:, 2])
         return p, Ri @ exp_so3(np.multiply(rmf_rate(k1, k2), sigma))
 
-    def project(self, x: np.ndarray, s_hint: float) -> float:
-        """Progress s in [0, S] [mm] of the point of the path nearest to x (3,), searched within
-        WINDOW_MM of s_hint: the nearest sample, then Newton steps on (x - p(s)) . T(s) = 0."""
+    def locate(self, x: np.ndarray, s_hint: float) -> tuple[int, float]:
+        """(i, sigma): the point of the path nearest to x (3,) is s_i + sigma [mm], searched within
+        WINDOW_MM of s_hint: the nearest sample, then two Newton steps on (x - p(s)) . T(s) = 0
+        with sample i's Taylor model, held to [0, S]."""
         i = self.nearest_sample(x, s_hint)
-        sigma = 0.0
-        for _ in range(3):
-            p, R = self.local(i, sigma)
-            T, K = R[:, 0], self.kappa[i, 0] * R[:, 1] + self.kappa[i, 1] * R[:, 2]
-            d = x - p
-            step = float(d @ T) / max(1.0 - float(d @ K), 0.1)
-            sigma += step
-            if abs(step) < 1e-10:
-                break
-        return float(min(max(self.s[i] + sigma, 0.0), self.length))
+        Ri = self.R[i]
+        T, K = Ri[:, 0], self.kappa[i, 0] * Ri[:, 1] + self.kappa[i, 1] * Ri[:, 2]
+        d = x - self.p[i]
+        sigma = float(d @ T) / max(1.0 - float(d @ K), 0.1)
+        d = d - sigma * T - 0.5 * sigma * sigma * K
+        sigma += float(d @ (T + sigma * K)) / max(1.0 - float(d @ K), 0.1)
+        sigma = min(max(self.s[i] + sigma, 0.0), self.length) - self.s[i]
+        if i + 1 < len(self.s) and sigma > 0.5 * (self.s[i + 1] - self.s[i]):
+            i, sigma = i + 1, sigma - (self.s[i + 1] - self.s[i])  # continue from the nearer sample
+        elif i > 0 and sigma < -0.5 * (self.s[i] - self.s[i - 1]):
+            i, sigma = i - 1, sigma + (self.s[i] - self.s[i - 1])
+        return i, sigma
+
+    def project(self, x, s_hint: float) -> float:
+        """Progress s in [0, S] [mm] of the point of the path nearest to x (3,) (see locate)."""
+        i, sigma = self.locate(np.asarray(x, float), s_hint)
+        return float(self.s[i] + sigma)
 
     def errors(self, x, R_tip, s_hint: float) -> RMFError:
         """RMF errors of the tip at position x (3,) [mm] with frame R_tip (3, 3), at its
         projected progress."""
         x = np.asarray(x, float)
-        s = self.project(x, s_hint)
-        i = min(int(np.searchsorted(self.s, s)), len(self.s) - 1)
-        if i > 0 and s - self.s[i - 1] < self.s[i] - s:
-            i -= 1
-        sigma = s - self.s[i]
+        i, sigma = self.locate(x, s_hint)
         p, R = self.local(i, sigma)
         d = x - p
-        return RMFError(s, np.array([d @ R[:, 1], d @ R[:, 2]]), R.T @ R_tip,
-                        self.kappa[i] + sigma * self.dkappa[i], self.dkappa[i].copy())
+        return RMFError(float(self.s[i] + sigma), np.array([d @ R[:, 1], d @ R[:, 2]]), R.T @ R_tip,
+                        self.kappa[i] + sigma * self.dkappa[i], self.dkappa[i])
 
     def lateral_errors(self, points) -> np.ndarray:
         """Distance [mm] of each point (n, 3) to the path (for scoring): to the polyline through

@@ -45,15 +45,34 @@ def lateral_errors(log: SimLog, segments) -> np.ndarray:
 def closest_approach(log: SimLog, target_xy) -> tuple[float, int, float]:
     """Smallest distance [mm] from the logged tip path (linear between samples) to the target,
     with the sample index before it and the fraction along that segment."""
-    px, py = log.x - target_xy[0], log.y - target_xy[1]
-    if len(px) < 2:  # a run that ended at its first sample
-        return float(np.hypot(px[0], py[0])), 0, 0.0
-    dx, dy = np.diff(log.x), np.diff(log.y)
-    seg2 = np.maximum(dx * dx + dy * dy, 1e-300)
-    t = np.clip(-(px[:-1] * dx + py[:-1] * dy) / seg2, 0.0, 1.0)
-    d = np.hypot(px[:-1] + t * dx, py[:-1] + t * dy)
-    k = int(np.argmin(d))
-    return float(d[k]), k, float(t[k])
+    return closest_approach_of(np.column_stack([log.x, log.y]), target_xy)
+
+
+def closest_approach_of(points: np.ndarray, target) -> tuple[float, int, float]:
+    """closest_approach for a polyline of points (n, d) in any dimension d and a target (d,)."""
+    rel = points - np.asarray(target, float)
+    if len(rel) < 2:  # a run that ended at its first sample
+        return float(np.linalg.norm(rel[0])), 0, 0.0
+    d = np.diff(points, axis=0)
+    seg2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+    t = np.clip(-np.einsum("ij,ij->i", rel[:-1], d) / seg2, 0.0, 1.0)
+    dist = np.linalg.norm(rel[:-1] + t[:, None] * d, axis=1)
+    k = int(np.argmin(dist))
+    return float(dist[k]), k, float(t[k])
+
+
+def bound_counts(abs_kappa: np.ndarray, abs_rates: np.ndarray, probe: ProbeModel) -> tuple[int, int]:
+    """(kappa violations, offset-rate violations): samples with |kappa| > kappa_max, and rate
+    samples (any offset) beyond the rate limit."""
+    return (int(np.sum(abs_kappa > probe.kappa_max_per_mm)),
+            int(np.sum(abs_rates > probe.offset_rate_max_mm_s + RATE_TOLERANCE)))
+
+
+def passed(reached: bool, final_err: float, clearance: float | None, violations: int, probe: ProbeModel) -> bool:
+    """A run passes when it reached the target's arc length within the control error, kept the
+    probe's radius of clearance (when measured) and broke no bound."""
+    return bool(reached and final_err <= probe.control_error_mm and violations == 0
+                and (clearance is None or clearance >= probe.outer_diameter_mm / 2))
 
 
 def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: ProbeModel,
@@ -68,11 +87,8 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
     theta_end = log.theta[k] + frac * (log.theta[min(k + 1, len(log.theta) - 1)] - log.theta[k])
     clearance = float(field_.distance_at(log.x, log.y).min())
     dkappa_ds = np.abs(np.diff(log.kappa) / np.diff(log.t)) / speed if len(log.t) > 1 else np.zeros(1)
-    kappa_violations = int(np.sum(np.abs(log.kappa) > probe.kappa_max_per_mm))
-    rate_violations = int(np.sum(np.abs(log.offset_rate) > probe.offset_rate_max_mm_s + RATE_TOLERANCE))
+    kappa_violations, rate_violations = bound_counts(np.abs(log.kappa), np.abs(log.offset_rate), probe)
     reached = log.reason.startswith("reached")
-    passed = (reached and final_err <= probe.control_error_mm
-              and clearance >= probe.outer_diameter_mm / 2 and kappa_violations + rate_violations == 0)
     return {
         "max_tracking_error_mm": float(lateral.max()),
         "rms_tracking_error_mm": float(np.sqrt(np.mean(lateral**2))),
@@ -86,8 +102,48 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
         "offset_rate_violations": rate_violations,
         "reached_target": reached,
         "end_reason": log.reason,
-        "passed": bool(passed),
+        "passed": passed(reached, final_err, clearance, kappa_violations + rate_violations, probe),
         "replans": sum(r["status"] == "replanned" for r in log.replans),
         "replans_kept": sum(r["status"] != "replanned" for r in log.replans),
         "max_replan_time_s": max((r["plan_time_s"] for r in log.replans), default=0.0),
+    }
+
+
+def score3d(log, reference, probe: ProbeModel, target_p, target_T, speed: float, field_=None) -> dict:
+    """The metrics of a 3-D run (sting_sim.run3d.SimLog3D against a
+    controllers.reference3d.PathReference3D), named as in 2-D: lateral error to the planned path,
+    final error to the target point target_p (3,) [mm] and the heading error [rad] to the arrival
+    tangent target_T (3,), |kappa| as the norm of the curvature vector, |dkappa/ds| as the norm of
+    its rate over v, offset-rate violations counted per offset, and the clearance (planner's
+    definition, distance to Avoid voxel centres) when a planner.cspace3d field is given (else None)."""
+    from controllers.so3 import quats_to_matrices
+
+    lateral = reference.lateral_errors(log.p)
+    final_err, k, frac = closest_approach_of(log.p, target_p)
+    T = quats_to_matrices(log.quaternion)[:, :, 0]
+    T_end = T[k] + frac * (T[min(k + 1, len(T) - 1)] - T[k])
+    target_T = np.asarray(target_T, float)
+    cos = float(T_end @ target_T) / (np.linalg.norm(T_end) * np.linalg.norm(target_T))
+    kappa = np.column_stack([log.kappa1, log.kappa2])
+    dkappa_ds = (np.linalg.norm(np.diff(kappa, axis=0), axis=1) / np.diff(log.t) / speed
+                 if len(log.t) > 1 else np.zeros(1))
+    rates = np.abs(np.concatenate([log.offset_rate1, log.offset_rate2]))
+    kappa_violations, rate_violations = bound_counts(np.hypot(log.kappa1, log.kappa2), rates, probe)
+    clearance = float(field_.distance_at(log.p).min()) if field_ is not None else None
+    reached = log.reason.startswith("reached")
+    return {
+        "max_tracking_error_mm": float(lateral.max()),
+        "rms_tracking_error_mm": float(np.sqrt(np.mean(lateral**2))),
+        "final_position_error_mm": final_err,
+        "final_heading_error_rad": float(np.arccos(min(max(cos, -1.0), 1.0))),
+        "min_clearance_mm": clearance,
+        "max_abs_kappa": float(np.hypot(log.kappa1, log.kappa2).max()),
+        "max_abs_dkappa_ds": float(dkappa_ds.max()),
+        "max_abs_offset_mm": float(np.hypot(log.offset1, log.offset2).max()),
+        "bound_violations": kappa_violations + rate_violations,
+        "kappa_violations": kappa_violations,
+        "offset_rate_violations": rate_violations,
+        "reached_target": reached,
+        "end_reason": log.reason,
+        "passed": passed(reached, final_err, clearance, kappa_violations + rate_violations, probe),
     }

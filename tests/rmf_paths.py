@@ -32,7 +32,8 @@ def rmf_reference(coeffs1, coeffs2, length_mm: float, **kwargs) -> PathReference
     return PathReference3D(*rmf_samples(coeffs1, coeffs2, length_mm, **kwargs))
 
 
-# A genuinely 3-D path: both curvatures vary (the osculating plane turns, so the centreline has
-# torsion), |kappa| up to ~0.0064 /mm, within the tracking margin kappa_max (1 - u) / (1 + u).
-TWISTED = dict(coeffs1=(0.002, 2.0e-4, -4.0e-6), coeffs2=(0.0, -1.5e-4, 3.0e-6), length_mm=60.0,
+# A genuinely 3-D path: the curvature vector turns through ~80 deg in the frame (torsion up to
+# ~0.04 /mm), |kappa| 0.0036 to 0.0060 /mm, within the tracking margin kappa_max (1 - u) / (1 + u);
+# the centreline leaves its best-fitting plane by ~0.5 mm.
+TWISTED = dict(coeffs1=(0.0045, -1.08e-4, 0.0), coeffs2=(0.0, 1.62e-4, -1.35e-6), length_mm=80.0,
                p0=(50.0, 60.0, 40.0))

@@ -133,22 +133,32 @@ class ChainedForm3D:
 
     @staticmethod
     def exact(err: RMFError, integral: np.ndarray, g: dict) -> np.ndarray | None:
-        """kappa = A^-1 (w - b), or None where the map is not defined (see the module docstring)."""
-        Q, e, kr, dkr = err.Q, err.e, err.kappa_ref, err.dkappa_ref
-        c, a = Q[0, 0], Q[1:, 0]
-        rho = 1.0 - float(kr @ e)
+        """kappa = A^-1 (w - b), or None where the map is not defined (see the module docstring).
+        Written out in scalars: numpy is slow on 2 x 2 arrays, and this runs every sample."""
+        (c, m1, m2), (a1, q11, q12), (a2, q21, q22) = err.Q.tolist()
+        e1, e2 = err.e.tolist()
+        kr1, kr2 = err.kappa_ref.tolist()
+        dk1, dk2 = err.dkappa_ref.tolist()
+        i1, i2 = integral.tolist()
+        rho = 1.0 - kr1 * e1 - kr2 * e2
         if c < MIN_COS or rho < MIN_RHO:
             return None
-        z3 = rho * a / c
-        w = -g["k2"] * e - g["k3"] * z3 - g["k_i"] * integral
-        drho = -float(dkr @ e) * c / rho - float(kr @ a)
-        A = (rho / c) ** 2 * (Q[1:, 1:] - np.outer(a, Q[0, 1:]) / c)
-        b = (rho / c) * (drho * a / c - kr * c - a * float(kr @ a) / c)
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        r = rho / c
+        k2, k3, ki = g["k2"], g["k3"], g["k_i"]
+        w1 = -k2 * e1 - k3 * r * a1 - ki * i1
+        w2 = -k2 * e2 - k3 * r * a2 - ki * i2
+        drho = -(dk1 * e1 + dk2 * e2) / r - (kr1 * a1 + kr2 * a2)
+        ka = (kr1 * a1 + kr2 * a2) / c
+        b1 = r * (drho * a1 / c - kr1 * c - a1 * ka)
+        b2 = r * (drho * a2 / c - kr2 * c - a2 * ka)
+        f = r * r
+        A11, A12 = f * (q11 - a1 * m1 / c), f * (q12 - a1 * m2 / c)
+        A21, A22 = f * (q21 - a2 * m1 / c), f * (q22 - a2 * m2 / c)
+        det = A11 * A22 - A12 * A21
         if abs(det) < MIN_DET:
             return None
-        r = w - b
-        return np.array([A[1, 1] * r[0] - A[0, 1] * r[1], A[0, 0] * r[1] - A[1, 0] * r[0]]) / det
+        r1, r2 = w1 - b1, w2 - b2
+        return np.array([(A22 * r1 - A12 * r2) / det, (A11 * r2 - A21 * r1) / det])
 
     def feedforward_rate(self, err: RMFError) -> np.ndarray:
         return _roll_block_inverse(err.Q) @ err.dkappa_ref

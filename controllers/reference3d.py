@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers.reference import kd_tree, polyline_distances
-from controllers.so3 import exp_so3, rmf_rate
+from controllers.so3 import rmf_step
 from planner.errors import InputError
 
 WINDOW_MM = 10.0  # search window around the previous progress (as in 2-D)
@@ -74,7 +74,7 @@ class PathReference3D:
         k1, k2 = self.kappa[i] + 0.5 * sigma * self.dkappa[i]  # the midpoint curvature
         Ri = self.R[i]
         p = self.p[i] + sigma * Ri[:, 0] + 0.5 * sigma * sigma * (self.kappa[i, 0] * Ri[:, 1] + self.kappa[i, 1] * Ri[:, 2])
-        return p, Ri @ exp_so3(np.multiply(rmf_rate(k1, k2), sigma))
+        return p, Ri @ rmf_step(k1 * sigma, k2 * sigma)
 
     def locate(self, x: np.ndarray, s_hint: float) -> tuple[int, float]:
         """(i, sigma): the point of the path nearest to x (3,) is s_i + sigma [mm], searched within

@@ -89,3 +89,18 @@ def rmf_rate(kappa1: float, kappa2: float) -> tuple[float, float, float]:
     w = (0, -kappa2, kappa1), so that dT/ds = kappa1 N1 + kappa2 N2, dN1/ds = -kappa1 T,
     dN2/ds = -kappa2 T (the path model of issue 11)."""
     return (0.0, -kappa2, kappa1)
+
+
+def rmf_step(turn1: float, turn2: float) -> np.ndarray:
+    """exp(hat(w)) for the RMF rotation w = (0, -turn2, turn1) [rad] (kappa1 ds, kappa2 ds), in
+    closed form: a rotation by |w| about the body axis (0, -turn2, turn1) / |w|."""
+    th2 = turn1 * turn1 + turn2 * turn2
+    if th2 < 1e-8:  # the series, exact to ~th^4 / 120 where the quotients would cancel
+        s, c1 = 1 - th2 / 6, 0.5 - th2 / 24
+    else:
+        th = math.sqrt(th2)
+        s, c1 = math.sin(th) / th, (1 - math.cos(th)) / th2
+    # hat(w) = [[0, -t1, -t2], [t1, 0, 0], [t2, 0, 0]], hat(w)^2 = [[-th2, 0, 0], [0, -t1², -t1 t2], [0, -t1 t2, -t2²]]
+    return np.array([[1 - c1 * th2, -s * turn1, -s * turn2],
+                     [s * turn1, 1 - c1 * turn1 * turn1, -c1 * turn1 * turn2],
+                     [s * turn2, -c1 * turn1 * turn2, 1 - c1 * turn2 * turn2]])

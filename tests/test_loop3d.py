@@ -17,7 +17,8 @@ from controllers.laws import ChainedForm, LawState
 from controllers.laws3d import LAWS3D, ChainedForm3D, LawState3D
 from controllers.reference import FrenetError
 from controllers.reference3d import PathReference3D, RMFError
-from controllers.so3 import exp_so3, log_so3, quats_to_matrices, rmf_rate
+from controllers.so3 import (exp_so3, log_so3, matrix_to_quat, quat_exp, quat_multiply, quat_to_matrix,
+                             quats_to_matrices, rmf_rate, rmf_step)
 from planner import load_probe
 from planner.bundled import DEFAULT_PROBE
 from planner.errors import InputError
@@ -87,6 +88,20 @@ def test_bad_path_samples_are_one_line_errors():
         PathReference3D(s, p, R * 1.01, k1, k2)
     with pytest.raises(InputError, match="needs s"):
         PathReference3D(s, p[:, :2], R, k1, k2)
+
+
+@settings(max_examples=200, deadline=None)
+@given(w=st.tuples(*[st.floats(-3, 3)] * 3), v=st.tuples(*[st.floats(-3, 3)] * 3))
+def test_rotations_round_trip(w, v):
+    R = exp_so3(w)
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) == pytest.approx(1.0)
+    assert np.allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-12)
+    assert np.allclose(quat_to_matrix(quat_exp(w)), R, atol=1e-12)
+    assert np.allclose(quats_to_matrices(np.array([matrix_to_quat(R)]))[0], R, atol=1e-12)
+    assert np.allclose(quat_to_matrix(quat_multiply(quat_exp(w), quat_exp(v))), R @ exp_so3(v), atol=1e-12)
+    assert np.allclose(rmf_step(w[0] * 1e-3, w[1] * 1e-3), exp_so3(np.array(rmf_rate(w[0], w[1])) * 1e-3), atol=1e-15)
+    if np.linalg.norm(w) < 3.1:
+        assert np.allclose(log_so3(R), w, atol=1e-8)
 
 
 # --- the vector governor -------------------------------------------------------------------
@@ -159,7 +174,7 @@ def test_in_a_plane_the_3d_chained_form_is_the_2d_one(e_y, e_theta, kr, dkr, int
     assert k3d[0] == pytest.approx(k2d, rel=1e-9, abs=1e-15) and abs(k3d[1]) < 1e-15
 
 
-def rmf_step(x, R, kappa, sigma):
+def tip_motion(x, R, kappa, sigma):
     """Exact motion of a tip with constant body curvature kappa over arc length sigma."""
     w = np.array(rmf_rate(*kappa))
     k = np.linalg.norm(kappa)
@@ -183,7 +198,7 @@ def test_the_3d_chained_form_makes_each_lateral_error_a_double_integrator_at_any
     kappa = law.curvature(err, LawState3D(err.s, np.zeros(2)), 0.0, ACT)
 
     def z(sigma):
-        xs, Rs = rmf_step(x, R_tip, kappa, sigma)
+        xs, Rs = tip_motion(x, R_tip, kappa, sigma)
         er = REF.errors(xs, Rs, s0)
         c, a = er.Q[0, 0], er.Q[1:, 0]
         return er.s, er.e, (1 - er.kappa_ref @ er.e) * a / c

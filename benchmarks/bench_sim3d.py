@@ -71,19 +71,21 @@ def main():
     reference = rmf_reference(**TWISTED)
     config = RunConfig(controller=args.controller)
 
-    drake_times, advance_times = [], []
+    drake_times, advance_times, drake_cpu = [], [], []
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         log = simulate3d(reference, probe, config, Disturbances3D())
         drake_times.append(time.perf_counter() - t0)
+        drake_cpu.append(time.process_time() - c0)
         advance_times.append(log.wall_s)
-    numpy_times = []
+    numpy_times, numpy_cpu = [], []
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         x, steps = numpy_loop(reference, probe, make_law3d(args.controller), DEFAULT_PERIOD_S)
         numpy_times.append(time.perf_counter() - t0)
+        numpy_cpu.append(time.process_time() - c0)
     sim_time = log.t[-1]
-    d, a, n = (statistics.median(ts) for ts in (drake_times, advance_times, numpy_times))
+    d, a, n, dc, nc = (statistics.median(ts) for ts in (drake_times, advance_times, numpy_times, drake_cpu, numpy_cpu))
     gap = np.linalg.norm(x[:3] - log.p[-1])
     lateral = reference.lateral_errors(log.p).max()
     print(f"twisted test path, {reference.length:.1f} mm at {probe.speed_mm_s:g} mm/s = {sim_time:.1f} s simulated, "
@@ -91,6 +93,8 @@ def main():
     print(f"  Drake, build + run:           {d * 1e3:7.1f} ms   real-time factor {sim_time / d:6.0f}x  (goal >= 200x)")
     print(f"  Drake, Simulator.AdvanceTo:   {a * 1e3:7.1f} ms   real-time factor {sim_time / a:6.0f}x")
     print(f"  plain numpy loop:             {n * 1e3:7.1f} ms   real-time factor {sim_time / n:6.0f}x  ({steps} steps)")
+    print(f"  process CPU time (about the wall time on an idle machine): Drake {dc * 1e3:.1f} ms = "
+          f"{sim_time / dc:.0f}x, numpy {nc * 1e3:.1f} ms = {sim_time / nc:.0f}x")
     print(f"  Drake / numpy wall-time ratio: {d / n:.2f}   end points agree to {gap:.1e} mm; "
           f"Drake max lateral error {lateral:.1e} mm")
 

@@ -31,6 +31,7 @@ Curvature safety: the command's norm is clipped at kappa_command_max (offset_rat
 controllers.governor.governed_rates bounds the offset vector's norm, in-flight commands included.
 """
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -176,7 +177,10 @@ def offset_rates_command(kappa_cmd: np.ndarray, dkappa_ff: np.ndarray, offsets, 
     first clipped at kappa_command_max: the feedforward rates v dkappa/ds / k_offset plus the
     offset errors over the servo time constant, each held to the rate limit (the vector twin of
     controllers.laws.offset_rate_command)."""
-    target = clip_norm(np.asarray(kappa_cmd, float), act.kappa_command_max) / act.k_offset
+    k1, k2 = kappa_cmd
+    norm = math.hypot(k1, k2)
+    scale = 1.0 if norm <= act.kappa_command_max else act.kappa_command_max / norm
+    target = (k1 * scale / act.k_offset, k2 * scale / act.k_offset)
     return [clamp(act.speed * dkappa_ff[i] / act.k_offset + (target[i] - offsets[i]) / act.time_constant_s,
                   act.offset_rate_max) for i in range(2)]
 

@@ -81,17 +81,20 @@ class PathReference3D:
         WINDOW_MM of s_hint: the nearest sample, then two Newton steps on (x - p(s)) . T(s) = 0
         with sample i's Taylor model, held to [0, S]."""
         i = self.nearest_sample(x, s_hint)
-        Ri = self.R[i]
-        T, K = Ri[:, 0], self.kappa[i, 0] * Ri[:, 1] + self.kappa[i, 1] * Ri[:, 2]
-        d = x - self.p[i]
-        sigma = float(d @ T) / max(1.0 - float(d @ K), 0.1)
-        d = d - sigma * T - 0.5 * sigma * sigma * K
-        sigma += float(d @ (T + sigma * K)) / max(1.0 - float(d @ K), 0.1)
-        sigma = min(max(self.s[i] + sigma, 0.0), self.length) - self.s[i]
-        if i + 1 < len(self.s) and sigma > 0.5 * (self.s[i + 1] - self.s[i]):
-            i, sigma = i + 1, sigma - (self.s[i + 1] - self.s[i])  # continue from the nearer sample
-        elif i > 0 and sigma < -0.5 * (self.s[i] - self.s[i - 1]):
-            i, sigma = i - 1, sigma + (self.s[i] - self.s[i - 1])
+        (T1, n11, n21), (T2, n12, n22), (T3, n13, n23) = self.R[i].tolist()  # floats: numpy scalars are slow
+        k1, k2 = self.kappa[i].tolist()
+        T = (T1, T2, T3)
+        K = (k1 * n11 + k2 * n21, k1 * n12 + k2 * n22, k1 * n13 + k2 * n23)
+        d = [a - b for a, b in zip(x.tolist(), self.p[i].tolist())]
+        sigma = _dot(d, T) / max(1.0 - _dot(d, K), 0.1)
+        d = [dj - sigma * tj - 0.5 * sigma * sigma * kj for dj, tj, kj in zip(d, T, K)]
+        sigma += _dot(d, [tj + sigma * kj for tj, kj in zip(T, K)]) / max(1.0 - _dot(d, K), 0.1)
+        si = float(self.s[i])
+        sigma = min(max(si + sigma, 0.0), self.length) - si
+        if i + 1 < len(self.s) and sigma > 0.5 * (self.s[i + 1] - si):
+            i, sigma = i + 1, sigma - float(self.s[i + 1] - si)  # continue from the nearer sample
+        elif i > 0 and sigma < -0.5 * (si - self.s[i - 1]):
+            i, sigma = i - 1, sigma + float(si - self.s[i - 1])
         return i, sigma
 
     def project(self, x, s_hint: float) -> float:
@@ -126,6 +129,10 @@ class PathReference3D:
             out.append(self.p[i] + sig[:, None] * Ri[:, 0]
                        + 0.5 * sig[:, None] ** 2 * (k1 * Ri[:, 1] + k2 * Ri[:, 2]))
         return np.vstack(out)
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _check_samples(s, p, R, kappa) -> None:

@@ -32,7 +32,9 @@ def log_so3(R) -> np.ndarray:
 
 def quat_to_matrix(q) -> np.ndarray:
     """R (3, 3) of the quaternion q = (w, x, y, z), normalised first."""
-    w, x, y, z = np.asarray(q, float) / math.sqrt(sum(float(c) * float(c) for c in q))
+    w, x, y, z = (float(c) for c in q)  # floats: numpy scalars are slow
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])

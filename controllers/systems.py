@@ -143,20 +143,20 @@ class PathTrackingController3D(LeafSystem):
 
     def _update(self, context, discrete_state):
         pose = self._pose.Eval(context)
-        offsets = self._offset.Eval(context)
+        offsets = self._offset.Eval(context).tolist()  # floats: numpy scalars are slow
         x = context.get_discrete_state(self._state).get_value()
-        issued = x[3:].reshape(-1, 2)
-        err = self.reference.errors(pose[:3], quat_to_matrix(pose[3:]), x[0])
-        memory = LawState3D(x[0], x[1:3].copy())
-        kappa = self.law.curvature(err, memory, max(err.s - x[0], 0.0), self.actuator)
-        rates = offset_rates_command(kappa, self.law.feedforward_rate(err), offsets, self.actuator)
-        in_flight = issued if self._latency else ()
-        rates = governed_rates(rates, offsets, in_flight, self._period, self.actuator)
+        s_prev = float(x[0])
+        issued = x[3:].reshape(-1, 2).tolist()
+        err = self.reference.errors(pose[:3], quat_to_matrix(pose[3:].tolist()), s_prev)
+        memory = LawState3D(s_prev, x[1:3].copy())
+        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
+        rates = offset_rates_command(kappa.tolist(), self.law.feedforward_rate(err).tolist(), offsets, self.actuator)
+        rates = governed_rates(rates, offsets, issued if self._latency else (), self._period, self.actuator)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            [err.s, *memory.integral, *issued[1:].ravel(), *rates])
+            [err.s, *memory.integral, *x[5:], *rates])
         if err.s >= self.reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)
-        if not all(lo <= c < hi for lo, c, hi in zip(self._lo, pose[:3], self._hi)):
+        if not all(lo <= c < hi for lo, c, hi in zip(self._lo, pose[:3].tolist(), self._hi)):
             return EventStatus.ReachedTermination(None, LEFT_VOLUME)
         return EventStatus.Succeeded()
 

@@ -84,18 +84,18 @@ class ProbeTip3D(LeafSystem):
         context.SetContinuousState(np.concatenate([p, unit(q), delta]))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
+        x = context.get_continuous_state_vector().CopyToVector().tolist()  # floats: numpy scalars are slow
         v = self.params.speed
         q = unit(x[3:7])
         k1, k2 = self.curvature_of(x[7], x[8])
         T = tangent(q)
         dq = quat_multiply(q, (0.0, 0.0, -0.5 * v * k2, 0.5 * v * k1))
-        u = self.applied_rates(x[7], x[8], self._command.Eval(context))
+        u = self.applied_rates(x[7], x[8], self._command.Eval(context).tolist())
         derivatives.get_mutable_vector().SetFromVector([v * T[0], v * T[1], v * T[2], *dq, *u])
 
     def _unit_state(self, context) -> np.ndarray:
         x = context.get_continuous_state_vector().CopyToVector()
-        x[3:7] = unit(x[3:7])
+        x[3:7] = unit(x[3:7].tolist())
         return x
 
     def _calc_state(self, context, output: BasicVector):
@@ -108,12 +108,12 @@ class ProbeTip3D(LeafSystem):
         output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[7:])
 
     def _calc_kappa(self, context, output: BasicVector):
-        x = context.get_continuous_state_vector().CopyToVector()
+        x = context.get_continuous_state_vector().CopyToVector().tolist()
         output.SetFromVector(self.curvature_of(x[7], x[8]))
 
     def _calc_rate(self, context, output: BasicVector):
-        x = context.get_continuous_state_vector().CopyToVector()
-        output.SetFromVector(self.applied_rates(x[7], x[8], self._command.Eval(context)))
+        x = context.get_continuous_state_vector().CopyToVector().tolist()
+        output.SetFromVector(self.applied_rates(x[7], x[8], self._command.Eval(context).tolist()))
 
 
 class PoseSensor3D(LeafSystem):

@@ -204,7 +204,7 @@ def test_the_3d_chained_form_makes_each_lateral_error_a_double_integrator_at_any
         return er.s, er.e, (1 - er.kappa_ref @ er.e) * a / c
 
     d = 0.02
-    (sm, em, zm), (s_, e_, z_), (sp, ep, zp) = z(-d), z(0.0), z(d)
+    (sm, em, zm), (s_, _, z_), (sp, ep, zp) = z(-d), z(0.0), z(d)
     dz3 = ((zp - z_) / (sp - s_) * (s_ - sm) + (z_ - zm) / (s_ - sm) * (sp - s_)) / (sp - sm)
     w = -g["k2"] * err.e - g["k3"] * z_
     assert np.allclose((ep - em) / (sp - sm), z_, atol=1e-6)  # dz2/ds = z3

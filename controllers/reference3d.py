@@ -147,5 +147,6 @@ def _check_samples(s, p, R, kappa) -> None:
         raise InputError(f"a 3-D path's arc length must start at 0 and increase by at most 0.5 mm a sample "
                          f"(steps {ds.min():.3g} to {ds.max():.3g} mm)")
     gap = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max()
-    if gap > 1e-6:
-        raise InputError(f"a 3-D path's frames must be rotations (R^T R - I up to {gap:.2g})")
+    if gap > 1e-6 or np.linalg.det(R).min() <= 0:
+        raise InputError(f"a 3-D path's frames must be rotations (R^T R - I up to {gap:.2g}, "
+                         f"det down to {np.linalg.det(R).min():.3g})")

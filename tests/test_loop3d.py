@@ -86,6 +86,8 @@ def test_bad_path_samples_are_one_line_errors():
         PathReference3D(s * 2, p, R, k1, k2)
     with pytest.raises(InputError, match="rotations"):
         PathReference3D(s, p, R * 1.01, k1, k2)
+    with pytest.raises(InputError, match="rotations"):
+        PathReference3D(s, p, R * [1.0, 1.0, -1.0], k1, k2)  # a left-handed frame
     with pytest.raises(InputError, match="needs s"):
         PathReference3D(s, p[:, :2], R, k1, k2)
 

@@ -34,6 +34,7 @@ controllers.governor.governed_rates bounds the offset vector's norm, in-flight c
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 
@@ -90,12 +91,30 @@ class Feedforward3D:
         return {}
 
 
+class _PlaneGains:
+    """What the two feedback laws share: the 2-D law `planar` whose gains (pole placement at
+    -omega) apply per plane, and the feedforward rate in the body frame."""
+
+    planar: ClassVar[type]
+
+    def gains(self) -> dict:
+        return self.planar(self.omega).gains()
+
+    @cached_property
+    def _gains(self) -> dict:
+        return self.gains()
+
+    def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        return _roll_block_inverse(err.Q) @ err.dkappa_ref
+
+
 @dataclass(frozen=True)
-class FrenetPI3D:
+class FrenetPI3D(_PlaneGains):
     """FrenetPI per plane in the path frame, rotated into the tip's body frame by the roll block."""
 
     omega: float = 0.05
     name: str = "pi"
+    planar: ClassVar[type] = FrenetPI
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
         g = self._gains
@@ -105,23 +124,14 @@ class FrenetPI3D:
         _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / g["k_i"])
         return kappa
 
-    def feedforward_rate(self, err: RMFError) -> np.ndarray:
-        return _roll_block_inverse(err.Q) @ err.dkappa_ref
-
-    def gains(self) -> dict:
-        return FrenetPI(self.omega).gains()
-
-    @cached_property
-    def _gains(self) -> dict:
-        return self.gains()
-
 
 @dataclass(frozen=True)
-class ChainedForm3D:
+class ChainedForm3D(_PlaneGains):
     """The exact 3-D chained form of the module docstring, ChainedForm's gains per plane."""
 
     omega: float = 0.05
     name: str = "chained"
+    planar: ClassVar[type] = ChainedForm
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
         g = self._gains
@@ -160,16 +170,6 @@ class ChainedForm3D:
             return None
         r1, r2 = w1 - b1, w2 - b2
         return np.array([(A22 * r1 - A12 * r2) / det, (A11 * r2 - A21 * r1) / det])
-
-    def feedforward_rate(self, err: RMFError) -> np.ndarray:
-        return _roll_block_inverse(err.Q) @ err.dkappa_ref
-
-    def gains(self) -> dict:
-        return ChainedForm(self.omega).gains()
-
-    @cached_property
-    def _gains(self) -> dict:
-        return self.gains()
 
 
 def offset_rates_command(kappa_cmd: np.ndarray, dkappa_ff: np.ndarray, offsets, act: ActuatorModel) -> list[float]:

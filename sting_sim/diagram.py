@@ -66,14 +66,7 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
                                              replanning=replanning is not None,
                                              keep_integral=replanning is not None
                                              and replanning.settings.start_from == "reference"))
-    sensor = None
-    pose_port = plant.GetOutputPort("tip_pose")
-    if disturbances.noisy:
-        sensor = builder.AddNamedSystem("pose_sensor", PoseSensor(
-            period_s, disturbances.noise_mm, np.deg2rad(disturbances.noise_deg), disturbances.seed,
-            int(duration_s / period_s) + 1))
-        builder.Connect(pose_port, sensor.get_input_port(0))
-        pose_port = sensor.GetOutputPort("measured_pose")
+    sensor, pose_port = add_sensor(builder, PoseSensor, plant, disturbances, period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     replanner = None
     if replanning is not None:
@@ -85,22 +78,45 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         builder.Connect(plant.GetOutputPort("offset"), replanner.GetInputPort("offset"))
         builder.Connect(controller.GetOutputPort("progress"), replanner.GetInputPort("progress"))
         builder.Connect(replanner.GetOutputPort("reference"), controller.GetInputPort("reference"))
+    connect_actuation(builder, controller, plant, period_s, steps)
+    loggers = add_loggers(builder, plant, pose_port if sensor is not None else None, period_s)
+    return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
+
+
+def add_sensor(builder: DiagramBuilder, sensor_class, plant, disturbances, period_s: float, duration_s: float):
+    """(sensor, the port the controller reads the pose from): the plant's "tip_pose" through a
+    seeded `sensor_class` (PoseSensor or PoseSensor3D) when the disturbances are noisy, else
+    (None, "tip_pose") itself."""
+    pose_port = plant.GetOutputPort("tip_pose")
+    if not disturbances.noisy:
+        return None, pose_port
+    sensor = builder.AddNamedSystem("pose_sensor", sensor_class(
+        period_s, disturbances.noise_mm, np.deg2rad(disturbances.noise_deg), disturbances.seed,
+        int(duration_s / period_s) + 1))
+    builder.Connect(pose_port, sensor.get_input_port(0))
+    return sensor, sensor.GetOutputPort("measured_pose")
+
+
+def connect_actuation(builder: DiagramBuilder, controller, plant, period_s: float, steps: int) -> None:
+    """Encoder to controller, and the controller's "offset_rate" to the plant through a delay
+    line of `steps` periods (none for 0), as wide as the command."""
     builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
     command = controller.GetOutputPort("offset_rate")
     if steps > 0:
-        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, 1))
+        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, command.size()))
         builder.Connect(command, delay.get_input_port())
         command = delay.get_output_port()
     builder.Connect(command, plant.GetInputPort("offset_rate_command"))
-    loggers = {
-        "state": LogVectorOutput(plant.GetOutputPort("state"), builder, period_s),
-        "curvature": LogVectorOutput(plant.GetOutputPort("curvature"), builder, period_s),
-        "offset_rate": LogVectorOutput(plant.GetOutputPort("offset_rate"), builder, period_s),
-    }
-    if sensor is not None:
-        loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
-    return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
 
+
+def add_loggers(builder: DiagramBuilder, plant, measured_port, period_s: float) -> dict[str, VectorLogSink]:
+    """Loggers at the controller period of the plant's "state", "curvature" and "offset_rate",
+    and of the measured pose when there is a sensor."""
+    loggers = {name: LogVectorOutput(plant.GetOutputPort(name), builder, period_s)
+               for name in ("state", "curvature", "offset_rate")}
+    if measured_port is not None:
+        loggers["measured_pose"] = LogVectorOutput(measured_port, builder, period_s)
+    return loggers
 
 
 @dataclass(frozen=True)
@@ -148,24 +164,8 @@ def build_closed_loop_3d(reference, law, actuator: ActuatorModel, tip: TipParams
     steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem("controller", PathTrackingController3D(law, reference, actuator, period_s,
                                                                                bounds_mm, steps))
-    sensor = None
-    pose_port = plant.GetOutputPort("tip_pose")
-    if disturbances.noisy:
-        sensor = builder.AddNamedSystem("pose_sensor", PoseSensor3D(
-            period_s, disturbances.noise_mm, np.deg2rad(disturbances.noise_deg), disturbances.seed,
-            int(duration_s / period_s) + 1))
-        builder.Connect(pose_port, sensor.get_input_port(0))
-        pose_port = sensor.GetOutputPort("measured_pose")
+    sensor, pose_port = add_sensor(builder, PoseSensor3D, plant, disturbances, period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
-    builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
-    command = controller.GetOutputPort("offset_rate")
-    if steps > 0:
-        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, 2))
-        builder.Connect(command, delay.get_input_port())
-        command = delay.get_output_port()
-    builder.Connect(command, plant.GetInputPort("offset_rate_command"))
-    loggers = {name: LogVectorOutput(plant.GetOutputPort(name), builder, period_s)
-               for name in ("state", "curvature", "offset_rate")}
-    if sensor is not None:
-        loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
+    connect_actuation(builder, controller, plant, period_s, steps)
+    loggers = add_loggers(builder, plant, pose_port if sensor is not None else None, period_s)
     return ClosedLoop3D(builder.Build(), plant, controller, sensor, loggers)

@@ -113,18 +113,23 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     loop.plant.set_state(plant_ctx, *start, path.coeffs[0] / probe.k_offset_per_mm2)
     if loop.sensor is not None:
         loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.array(start))
-    # The command is constant between controller samples and the dynamics are smooth, so one
-    # fixed third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4).
+    reason, wall = advance(simulator, duration, config.period_s)
+    return _collect(loop, root, reason, wall)
+
+
+def advance(simulator: Simulator, duration_s: float, period_s: float) -> tuple[str, float]:
+    """Run a closed loop to its termination or `duration_s`: (why it ended, wall time [s]).
+    The command is constant between controller samples and the dynamics are smooth, so one fixed
+    third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4)."""
     integrator = simulator.get_mutable_integrator()
-    integrator.set_maximum_step_size(config.period_s)
+    integrator.set_maximum_step_size(period_s)
     integrator.set_fixed_step_mode(True)
     t0 = time.perf_counter()
-    status = simulator.AdvanceTo(duration)
+    status = simulator.AdvanceTo(duration_s)
     ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
     if not ended:
         simulator.AdvancePendingEvents()  # the updates due at the last sample: its outgoing rate
-    wall = time.perf_counter() - t0
-    return _collect(loop, root, status.message() if ended else "time limit reached", wall)
+    return (status.message() if ended else "time limit reached"), time.perf_counter() - t0
 
 
 def _collect(loop, root, reason, wall) -> SimLog:

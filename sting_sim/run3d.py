@@ -5,11 +5,10 @@ Inputs and outputs are plain arrays and frozen dataclasses, ready for JSON: the 
 controllers.reference3d.PathReference3D of the planner's samples, the log by SimLog3D.as_dict().
 """
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import Simulator, SimulatorStatus
+from pydrake.systems.analysis import Simulator
 
 from controllers.laws3d import make_law3d
 from controllers.reference3d import PathReference3D
@@ -18,7 +17,7 @@ from planner.errors import InputError
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances3D, build_closed_loop_3d
 from sting_sim.plant3d import TipParams3D
-from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, check_run_size
+from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size
 
 
 @dataclass(frozen=True)
@@ -100,16 +99,8 @@ def simulate3d(reference: PathReference3D, probe: ProbeModel, config: RunConfig 
                          reference.kappa[0] / probe.k_offset_per_mm2)
     if loop.sensor is not None:
         loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.concatenate([p0, q0]))
-    integrator = simulator.get_mutable_integrator()  # one RK3 step per period, as in 2-D
-    integrator.set_maximum_step_size(config.period_s)
-    integrator.set_fixed_step_mode(True)
-    t0 = time.perf_counter()
-    status = simulator.AdvanceTo(duration)
-    ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
-    if not ended:
-        simulator.AdvancePendingEvents()
-    wall = time.perf_counter() - t0
-    return _collect(loop, root, status.message() if ended else "time limit reached", wall)
+    reason, wall = advance(simulator, duration, config.period_s)
+    return _collect(loop, root, reason, wall)
 
 
 def _collect(loop, root, reason: str, wall: float) -> SimLog3D:

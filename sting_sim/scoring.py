@@ -75,6 +75,31 @@ def passed(reached: bool, final_err: float, clearance: float | None, violations:
                 and (clearance is None or clearance >= probe.outer_diameter_mm / 2))
 
 
+def run_metrics(lateral: np.ndarray, final_err: float, heading_err: float, clearance: float | None,
+                abs_kappa: np.ndarray, dkappa_ds: np.ndarray, abs_rates: np.ndarray, reason: str,
+                probe: ProbeModel) -> dict:
+    """The metrics 2-D and 3-D runs share, from the lateral errors [mm] and |kappa| [1/mm] of
+    every sample, |dkappa/ds| [1/mm²] of every step, the applied |offset rate| samples [mm/s]
+    and why the run ended."""
+    kappa_violations, rate_violations = bound_counts(abs_kappa, abs_rates, probe)
+    reached = reason.startswith("reached")
+    return {
+        "max_tracking_error_mm": float(lateral.max()),
+        "rms_tracking_error_mm": float(np.sqrt(np.mean(lateral**2))),
+        "final_position_error_mm": final_err,
+        "final_heading_error_rad": heading_err,
+        "min_clearance_mm": clearance,
+        "max_abs_kappa": float(abs_kappa.max()),
+        "max_abs_dkappa_ds": float(dkappa_ds.max()),
+        "bound_violations": kappa_violations + rate_violations,
+        "kappa_violations": kappa_violations,
+        "offset_rate_violations": rate_violations,
+        "reached_target": reached,
+        "end_reason": reason,
+        "passed": passed(reached, final_err, clearance, kappa_violations + rate_violations, probe),
+    }
+
+
 def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: ProbeModel,
           target, target_theta: float, speed: float) -> dict:
     """The metrics of sim.json. Lateral error is to the planned path; min clearance uses the
@@ -87,22 +112,9 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
     theta_end = log.theta[k] + frac * (log.theta[min(k + 1, len(log.theta) - 1)] - log.theta[k])
     clearance = float(field_.distance_at(log.x, log.y).min())
     dkappa_ds = np.abs(np.diff(log.kappa) / np.diff(log.t)) / speed if len(log.t) > 1 else np.zeros(1)
-    kappa_violations, rate_violations = bound_counts(np.abs(log.kappa), np.abs(log.offset_rate), probe)
-    reached = log.reason.startswith("reached")
     return {
-        "max_tracking_error_mm": float(lateral.max()),
-        "rms_tracking_error_mm": float(np.sqrt(np.mean(lateral**2))),
-        "final_position_error_mm": final_err,
-        "final_heading_error_rad": float(abs(wrap_angle(theta_end - target_theta))),
-        "min_clearance_mm": clearance,
-        "max_abs_kappa": float(np.abs(log.kappa).max()),
-        "max_abs_dkappa_ds": float(dkappa_ds.max()),
-        "bound_violations": kappa_violations + rate_violations,
-        "kappa_violations": kappa_violations,
-        "offset_rate_violations": rate_violations,
-        "reached_target": reached,
-        "end_reason": log.reason,
-        "passed": passed(reached, final_err, clearance, kappa_violations + rate_violations, probe),
+        **run_metrics(lateral, final_err, float(abs(wrap_angle(theta_end - target_theta))), clearance,
+                      np.abs(log.kappa), dkappa_ds, np.abs(log.offset_rate), log.reason, probe),
         "replans": sum(r["status"] == "replanned" for r in log.replans),
         "replans_kept": sum(r["status"] != "replanned" for r in log.replans),
         "max_replan_time_s": max((r["plan_time_s"] for r in log.replans), default=0.0),
@@ -128,22 +140,9 @@ def score3d(log, reference, probe: ProbeModel, target_p, target_T, speed: float,
     dkappa_ds = (np.linalg.norm(np.diff(kappa, axis=0), axis=1) / np.diff(log.t) / speed
                  if len(log.t) > 1 else np.zeros(1))
     rates = np.abs(np.concatenate([log.offset_rate1, log.offset_rate2]))
-    kappa_violations, rate_violations = bound_counts(np.hypot(log.kappa1, log.kappa2), rates, probe)
     clearance = float(field_.distance_at(log.p).min()) if field_ is not None else None
-    reached = log.reason.startswith("reached")
     return {
-        "max_tracking_error_mm": float(lateral.max()),
-        "rms_tracking_error_mm": float(np.sqrt(np.mean(lateral**2))),
-        "final_position_error_mm": final_err,
-        "final_heading_error_rad": float(np.arccos(min(max(cos, -1.0), 1.0))),
-        "min_clearance_mm": clearance,
-        "max_abs_kappa": float(np.hypot(log.kappa1, log.kappa2).max()),
-        "max_abs_dkappa_ds": float(dkappa_ds.max()),
+        **run_metrics(lateral, final_err, float(np.arccos(min(max(cos, -1.0), 1.0))), clearance,
+                      np.hypot(log.kappa1, log.kappa2), dkappa_ds, rates, log.reason, probe),
         "max_abs_offset_mm": float(np.hypot(log.offset1, log.offset2).max()),
-        "bound_violations": kappa_violations + rate_violations,
-        "kappa_violations": kappa_violations,
-        "offset_rate_violations": rate_violations,
-        "reached_target": reached,
-        "end_reason": log.reason,
-        "passed": passed(reached, final_err, clearance, kappa_violations + rate_violations, probe),
     }

@@ -184,3 +184,34 @@ def plan3d_figure(volume: RiskVolume, s, p, kappa, candidates, start, target, ou
                     fontsize=10)
     fig.suptitle(drawable(title) or "3-D plan: world slices through the target")
     save_figure(fig, out_path, run_id)
+
+
+def tracking3d_figure(log, reference, probe, speed: float, out_path, title: str = "", run_id: str | None = None) -> None:
+    """tracking3d.png: along the insertion depth v t [mm], the lateral error to the planned path,
+    the executed |kappa| against the planned |kappa|(s) and kappa_max, and both offset rates
+    against their limit. log: sting_sim.run3d.SimLog3D; reference: controllers.reference3d.PathReference3D."""
+    depth = log.t * speed
+    lateral = reference.lateral_errors(log.p)
+    fig, (ax_e, ax_k, ax_r) = new_figure(3, 1, (9, 8.5), sharex=True)
+    ax_e.plot(depth, lateral, color="#1f77b4")
+    ax_e.axhline(probe.control_error_mm, color="#d62728", ls="--", lw=1, label="control-error budget")
+    ax_e.set_ylabel("lateral error [mm]")
+    ax_e.set_yscale("symlog", linthresh=1e-4)
+    ax_e.set_title(title or "3-D closed-loop tracking")
+    planned = np.hypot(*np.array([np.interp(np.clip(depth, 0, reference.length), reference.s, k)
+                                  for k in reference.kappa.T]))
+    ax_k.plot(depth, planned, color="0.5", lw=1.2, ls=":", label="planned |kappa|(s)")
+    ax_k.plot(depth, log.kappa_norm, color="#2ca02c", lw=1.2, label="executed (true) |kappa|")
+    ax_k.axhline(probe.kappa_max_per_mm, color="k", ls="--", lw=1, label="kappa_max")
+    ax_k.set_ylabel("|curvature| [1/mm]")
+    rmax = probe.offset_rate_max_mm_s
+    ax_r.plot(depth, log.offset_rate1, color="#9467bd", lw=1, label="offset 1 rate")
+    ax_r.plot(depth, log.offset_rate2, color="#8c564b", lw=1, label="offset 2 rate")
+    ax_r.axhline(rmax, color="k", ls="--", lw=1, label="±offset-rate limit")
+    ax_r.axhline(-rmax, color="k", ls="--", lw=1)
+    ax_r.set_ylabel("offset rate [mm/s]")
+    ax_r.set_xlabel("insertion depth v t [mm]")
+    for ax in (ax_e, ax_k, ax_r):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8)
+    save_figure(fig, out_path, run_id)

@@ -67,6 +67,18 @@ def _cmd_plan3d(args) -> int:
     return plan3d_cmd.run(args)
 
 
+def _cmd_simulate3d(args) -> int:
+    from sting_sim.cli import simulate3d as simulate3d_cmd
+
+    return simulate3d_cmd.run_simulate3d(args)
+
+
+def _cmd_demo3d(args) -> int:
+    from sting_sim.cli import simulate3d as simulate3d_cmd
+
+    return simulate3d_cmd.run_demo3d(args)
+
+
 def _cmd_simulate(args) -> int:
     from sting_sim.cli import simulate as simulate_cmd
 
@@ -164,6 +176,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("sting", "cubic"), help="obstacle method (default: the scenario's, else sting)")
     p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
     p.set_defaults(func=_cmd_plan3d)
+
+    p = sub.add_parser("simulate3d", help="follow a 3-D plan in a closed-loop Drake simulation",
+                       description="Simulate the probe tip in space following plan3d.json's selected path (3-D "
+                                   "tracking controller, curvature-vector bound by construction); write sim3d.json, "
+                                   "tracking3d.png and recording3d.html. Exit 0 if the run passed, 4 if not, "
+                                   "2 on bad input.")
+    p.add_argument("--plan", type=path, required=True, metavar="PLAN3D.json", help="plan from `sting-sim plan3d`")
+    p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
+    p.add_argument("--probe", type=path, metavar="TOML", help="probe model (default: the bundled one)")
+    p.add_argument("--controller", choices=sorted(LAWS), default=DEFAULT_LAW, help=f"(default {DEFAULT_LAW})")
+    p.add_argument("--omega", type=float, metavar="W", help="closed-loop bandwidth [rad/mm] (default: the law's)")
+    p.add_argument("--speed", type=float, metavar="V", help="insertion speed [mm/s] (default: the probe's)")
+    p.add_argument("--gain-error", type=float, default=0.0, metavar="E",
+                   help="tissue gain error: true curvature gain k (1 + E), both offsets")
+    p.add_argument("--kappa-disturbance", metavar="K1,K2", help="additive body-frame curvature vector [1/mm]")
+    p.add_argument("--noise-mm", type=float, default=0.0, metavar="S", help="tip position noise std per axis [mm]")
+    p.add_argument("--noise-deg", type=float, default=0.0, metavar="S", help="tip orientation noise std per axis [deg]")
+    p.add_argument("--delay", type=float, default=0.0, metavar="S", help="actuation delay [s]")
+    p.add_argument("--registration", metavar="DX,DY,DZ,RX,RY,RZ",
+                   help="registration error of the true start pose: position [mm, world] and a rotation vector "
+                        "[rad] in the start frame")
+    p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
+    p.set_defaults(func=_cmd_simulate3d)
+
+    p = sub.add_parser("demo3d", help="plan default3d and follow it in the 3-D closed loop",
+                       description="plan3d on data/scenarios/default3d.toml, then simulate3d with the default "
+                                   "controller in nominal tissue; writes plan3d.json, plan3d.png, plan3d.html, "
+                                   "sim3d.json, tracking3d.png and recording3d.html.")
+    p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
+    p.set_defaults(func=_cmd_demo3d)
 
     p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",
                        description="Simulate the probe following plan.json's selected path; write "

@@ -66,8 +66,9 @@ def summary(result) -> str:
             f"max|kappa| {chosen.max_abs_kappa:.5f} /mm, max|dkappa/ds| {chosen.max_abs_dkappa:.6f} /mm^2")
 
 
-def write_outputs(ws: Workspace3D, result, batch) -> list[str]:
-    """plan3d.json, plan3d.png and plan3d.html into the batch folder; the file names."""
+def write_outputs(ws: Workspace3D, result, batch, anatomy=None) -> list[str]:
+    """plan3d.json, plan3d.png and plan3d.html into the batch folder; the file names. `anatomy`:
+    the volume's brain meshes if already built (sting_sim.anatomy3d.anatomy_meshes)."""
     from sting_sim import figures3d, scene3d
 
     q = result.query
@@ -83,7 +84,7 @@ def write_outputs(ws: Workspace3D, result, batch) -> list[str]:
         batch.dir / "plan3d.png", title=f"{ws.name}: 3-D plan, {q.method} method", kappa_max=q.kappa_max,
         dkappa=None if smp is None else np.column_stack([np.gradient(smp.kappa1, smp.s), np.gradient(smp.kappa2, smp.s)]),
         dkappa_max=q.dkappa_max, run_id=batch.run_id)
-    scene3d.write_plan3d_html(batch.dir / "plan3d.html", ws.volume, items, selected, q.start_p, q.target_p)
+    scene3d.write_plan3d_html(batch.dir / "plan3d.html", ws.volume, items, selected, q.start_p, q.target_p, anatomy)
     atomic_write_json(batch.dir / "plan3d.json", record)
     return ["plan3d.json", "plan3d.png", "plan3d.html"]
 

@@ -39,20 +39,27 @@ def disturbances_from_args(args) -> Disturbances:
     """Validated disturbances: finite, non-negative spreads, |gain error| < 1, seed >= 0."""
     values = {"gain_error": args.gain_error, "kappa_disturbance": args.kappa_disturbance,
               "noise_mm": args.noise_mm, "noise_deg": args.noise_deg, "delay_s": args.delay}
+    check_disturbances(values, args.seed)
+    return Disturbances(seed=args.seed, **values)
+
+
+def check_disturbances(values: dict, seed: int) -> None:
+    """InputError (naming the option) unless the disturbances of `values` (gain_error,
+    kappa_disturbance [1/mm, its magnitude in 3-D], noise_mm, noise_deg, delay_s) are finite,
+    the spreads non-negative, |gain error| < 1, each within its limit, and the seed valid."""
     for name, v in values.items():
         if not math.isfinite(v):
             raise InputError(f"--{name.replace('_', '-')} must be finite, got {v}")
     for name in ("noise_mm", "noise_deg", "delay_s"):
         if values[name] < 0:
             raise InputError(f"--{name.replace('_s', '').replace('_', '-')} must be >= 0, got {values[name]}")
-    if abs(args.gain_error) >= 1:
-        raise InputError(f"--gain-error must lie in (-1, 1), got {args.gain_error}")
-    check_at_most("--delay", args.delay, MAX_DELAY_S, "s")
-    check_at_most("|--kappa-disturbance|", abs(args.kappa_disturbance), MAX_KAPPA_DISTURBANCE, "/mm")
-    check_at_most("--noise-mm", args.noise_mm, MAX_NOISE_MM, "mm")
-    check_at_most("--noise-deg", args.noise_deg, MAX_NOISE_DEG, "deg")
-    check_seed(args.seed)
-    return Disturbances(seed=args.seed, **values)
+    if abs(values["gain_error"]) >= 1:
+        raise InputError(f"--gain-error must lie in (-1, 1), got {values['gain_error']}")
+    check_at_most("--delay", values["delay_s"], MAX_DELAY_S, "s")
+    check_at_most("|--kappa-disturbance|", abs(values["kappa_disturbance"]), MAX_KAPPA_DISTURBANCE, "/mm")
+    check_at_most("--noise-mm", values["noise_mm"], MAX_NOISE_MM, "mm")
+    check_at_most("--noise-deg", values["noise_deg"], MAX_NOISE_DEG, "deg")
+    check_seed(seed)
 
 
 @dataclass(frozen=True)
@@ -230,7 +237,8 @@ def write_sim(run: SimRun, folder: Path, plan_name) -> None:
                                                       run.dist, run.replanning))
 
 
-def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
+def print_metrics(metrics: dict, out: Path, probe: ProbeModel,
+                  outputs=("sim.json", "tracking.png", "recording.html")) -> None:
     m = metrics
     verdict = "PASSED" if m["passed"] else "NOT PASSED"
     print(f"{verdict}: {m['end_reason']}; final position error {m['final_position_error_mm']:.3f} mm "
@@ -239,10 +247,10 @@ def print_metrics(metrics: dict, out: Path, probe: ProbeModel) -> None:
           f"min clearance {m['min_clearance_mm']:.2f} mm")
     print(f"  max |kappa| {m['max_abs_kappa']:.5f} /mm, max |dkappa/ds| {m['max_abs_dkappa_ds']:.5f} /mm^2, "
           f"bound violations {m['bound_violations']}")
-    if m["replans"] or m["replans_kept"]:
+    if m.get("replans") or m.get("replans_kept"):
         print(f"  replanned {m['replans']} times; {m['replans_kept']} more times no new path was feasible and "
               f"the current one was kept; longest replan {m['max_replan_time_s'] * 1e3:.1f} ms")
-    for name in ("sim.json", "tracking.png", "recording.html"):
+    for name in outputs:
         print(f"wrote {out / name}")
 
 

@@ -1,0 +1,54 @@
+"""`sting-sim demo3d` and `sting-sim simulate3d`: the 3-D plan followed in the Drake loop, its
+files, and the curvature bound on the logged samples under disturbances."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sting_sim.cli import main
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo3d")
+    assert main(["demo3d", "--out", str(out)]) == 0
+    return out
+
+
+def test_demo3d_writes_six_files_and_follows_the_plan_to_its_target(demo):
+    for name in ("plan3d.json", "plan3d.png", "plan3d.html", "sim3d.json", "tracking3d.png", "recording3d.html"):
+        assert (demo / name).stat().st_size > 10_000, name
+    sim = json.loads((demo / "sim3d.json").read_text())
+    assert sim["schema"] == "sting-sim3d/1"
+    assert set(sim["log"]) >= {"t", "p", "quaternion", "offset1", "offset2", "offset_rate1", "offset_rate2",
+                                "kappa1", "kappa2"}
+    m = sim["metrics"]
+    assert m["passed"] and m["final_position_error_mm"] <= 0.1 and m["max_tracking_error_mm"] <= 0.1
+    q = np.array(sim["log"]["quaternion"])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+    assert sim["params"]["speed"] > 0
+
+
+def test_simulate3d_under_disturbances_keeps_every_logged_curvature_within_the_bound(demo, tmp_path):
+    out = tmp_path / "disturbed"
+    code = main(["simulate3d", "--plan", str(demo / "plan3d.json"), "--out", str(out), "--gain-error", "0.2",
+                 "--kappa-disturbance", "0,0", "--noise-mm", "0.5", "--noise-deg", "1", "--delay", "0.2",
+                 "--registration", "0.5,-0.5,0.3,0.02,-0.02,0.01", "--seed", "4"])
+    sim = json.loads((out / "sim3d.json").read_text())
+    kappa = np.hypot(sim["log"]["kappa1"], sim["log"]["kappa2"])
+    assert kappa.max() <= sim["params"]["kappa_max"] * (1 + 1e-12)
+    assert sim["metrics"]["bound_violations"] == 0
+    assert code == 0 and sim["metrics"]["final_position_error_mm"] <= 2.0
+
+
+@pytest.mark.parametrize("option, message", [
+    (["--gain-error", "1.5"], "gain-error"),
+    (["--kappa-disturbance", "1,nan"], "NaN"),
+    (["--registration", "1,2"], "6 comma-separated"),
+])
+def test_simulate3d_refuses_bad_disturbances_in_one_line(demo, tmp_path, capsys, option, message):
+    assert main(["simulate3d", "--plan", str(demo / "plan3d.json"), "--out", str(tmp_path)] + option) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "sim3d.json").exists()

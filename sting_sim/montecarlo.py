@@ -146,10 +146,11 @@ def run_task(task: Task) -> dict:
     whose `error` names the exception, so one bad draw never aborts a study."""
     with threadpool_limits(limits=1):
         try:
-            return _run_task(task)
+            return _run_task_3d(task) if isinstance(task, Task3D) else _run_task(task)
         except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
             error = f"{type(exc).__name__}: {exc}".replace("\n", " ")
-            return {**_draw_row(task), "planned": not task.oracle_preop, "passed": False, "reached_target": False,
+            draw_row = _draw_row_3d(task) if isinstance(task, Task3D) else _draw_row(task)
+            return {**draw_row, "planned": not task.oracle_preop, "passed": False, "reached_target": False,
                     "end_reason": f"error: {error}", "error": error}
 
 
@@ -221,8 +222,8 @@ def _per_run_settings(task: Task) -> dict:
     """The CSV columns of the settings this run has of its own (none in a study that draws only
     the spreads' uncertainties, so its rows stay as they were)."""
     d = task.draw
-    own = {"noise_mm": d.noise_mm, "noise_deg": d.noise_deg, "delay_s": d.delay_s, "omega": task.omega,
-           "speed_mm_s": task.speed}
+    own = {"noise_mm": getattr(d, "noise_mm", None), "noise_deg": getattr(d, "noise_deg", None),
+           "delay_s": getattr(d, "delay_s", None), "omega": task.omega, "speed_mm_s": task.speed}  # 3-D: no own
     return {k: v for k, v in own.items() if v is not None}
 
 
@@ -384,3 +385,111 @@ def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: in
                  replan_start=replan_start)
             for c, e, oracle in arms for i in range(runs)]
 
+
+
+@dataclass(frozen=True)
+class Draw3D:
+    """One 3-D run's draws: gain error, the additive curvature vector [1/mm], the entry-pose
+    error (dx, dy, dz [mm, world], rx, ry, rz [rad, a rotation vector in the start frame]), the
+    target shift (dx, dy, dz) [mm] and the tracker-noise seed."""
+
+    gain_error: float
+    kappa_disturbance: tuple[float, float]
+    registration: tuple[float, float, float, float, float, float]
+    target_shift: tuple[float, float, float]
+    noise_seed: int
+
+
+def draw3d(spreads: Spreads, seed: int, run: int) -> Draw3D:
+    """The 3-D twin of `draw`: the same spreads per axis, from the same seeded generator."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, run]))
+    g = float(np.clip(rng.normal(0.0, spreads.gain_error_std), -0.9, 0.9))
+    kd = rng.normal(0.0, spreads.kappa_disturbance_std, 2)
+    reg = rng.normal(0.0, 1.0, 6) * ([spreads.registration_mm] * 3 + [math.radians(spreads.registration_deg)] * 3)
+    shift = rng.normal(0.0, 1.0, 3) * spreads.target_shift_mm
+    return Draw3D(g, tuple(map(float, kd)), tuple(map(float, reg)), tuple(map(float, shift)), int(rng.integers(2**31)))
+
+
+@dataclass(frozen=True)
+class Task3D:
+    """Everything a worker needs for one 3-D run (picklable): the selected 3-D path of the plan,
+    followed as planned (3-D studies have no on-line replanning)."""
+
+    run: int
+    controller: str
+    draw: Draw3D
+    spreads: Spreads
+    scenario_path: str
+    plan_p0: tuple[float, float, float]
+    plan_R0: tuple[tuple[float, float, float], ...]
+    plan_coeffs1: tuple[float, ...]
+    plan_coeffs2: tuple[float, ...]
+    plan_length: float
+    omega: float | None = None
+    speed: float | None = None
+    replan_every_mm: float = 0.0
+    oracle_preop: bool = False
+
+    @property
+    def arm(self) -> str:
+        return arm_label(self.controller)
+
+
+@lru_cache(maxsize=2)
+def _workspace3d(scenario_path: str):
+    """Per-process cache: the 3-D scenario's workspace (volume, probe, 3-D clearance field) and query."""
+    from planner.workspace3d import Workspace3D
+
+    ws = Workspace3D.from_scenario(scenario_path)
+    return ws, ws.query()
+
+
+def _draw_row_3d(task: Task3D) -> dict:
+    d = task.draw
+    names = ("dx_mm", "dy_mm", "dz_mm", "rx_rad", "ry_rad", "rz_rad")
+    return {"run": task.run, "controller": task.controller, "arm": task.arm, "replan_every_mm": 0.0,
+            "oracle_preop": False, "gain_error": d.gain_error, "kappa_disturbance1": d.kappa_disturbance[0],
+            "kappa_disturbance2": d.kappa_disturbance[1],
+            **{f"registration_{n}": v for n, v in zip(names, d.registration)},
+            **{f"target_shift_d{a}_mm": v for a, v in zip("xyz", d.target_shift)},
+            "noise_seed": d.noise_seed, **_per_run_settings(task), "planned": True}
+
+
+def _run_task_3d(task: Task3D) -> dict:
+    from controllers.reference3d import PathReference3D
+    from planner.path3d import CurvaturePath3D
+    from planner.planfile import PATH_SPACING_MM
+    from sting_sim.diagram import Disturbances3D
+    from sting_sim.run import RunConfig
+    from sting_sim.run3d import simulate3d
+    from sting_sim.scoring import outside_design_range, score3d
+
+    ws, query = _workspace3d(task.scenario_path)
+    d, sp, probe = task.draw, task.spreads, ws.probe
+    path = CurvaturePath3D(task.plan_p0, task.plan_R0, task.plan_coeffs1, task.plan_coeffs2, task.plan_length)
+    smp = path.sample(PATH_SPACING_MM)
+    reference = PathReference3D(smp.s, smp.p, smp.R, smp.kappa1, smp.kappa2)
+    dist = Disturbances3D(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance, noise_mm=sp.noise_mm,
+                          noise_deg=sp.noise_deg, delay_s=sp.delay_s, initial_error=d.registration, seed=d.noise_seed)
+    speed = task.speed or probe.speed_mm_s
+    grid = ws.volume.grid
+    corners = grid.voxel_to_world(np.array([[0.0, 0.0, 0.0], np.array(grid.shape) - 1.0]))
+    log = simulate3d(reference, probe, RunConfig(controller=task.controller, omega=task.omega, speed=speed), dist,
+                     (corners.min(axis=0), corners.max(axis=0)))
+    target = np.asarray(query.target_p) + d.target_shift
+    metrics = score3d(log, reference, probe, target, smp.T[-1], speed, ws.field)
+    row = {**_draw_row_3d(task),
+           "outside_design_range": outside_design_range(d.gain_error, math.hypot(*d.kappa_disturbance), probe)}
+    return {**row, **metrics, "wall_s": log.wall_s}
+
+
+def make_tasks_3d(scenario_path, spreads: Spreads, chosen, runs: int, seed: int, controllers, omega=None,
+                  speed=None) -> list[Task3D]:
+    """One 3-D task per run and controller, every controller on the same draws; `chosen` is the
+    selected planner.fan3d.Candidate3D."""
+    draws = [draw3d(spreads, seed, i) for i in range(runs)]
+    p = chosen.path
+    return [Task3D(i, c, draws[i], spreads, str(scenario_path), tuple(map(float, p.p0)),
+                   tuple(tuple(map(float, row)) for row in p.R0), tuple(map(float, p.coeffs1)),
+                   tuple(map(float, p.coeffs2)), float(p.length), omega, speed)
+            for c in controllers for i in range(runs)]

@@ -52,3 +52,20 @@ def test_simulate3d_refuses_bad_disturbances_in_one_line(demo, tmp_path, capsys,
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not (tmp_path / "sim3d.json").exists()
+
+
+def test_montecarlo_accepts_a_3d_scenario_with_paired_draws_and_no_bound_violation(tmp_path):
+    import csv
+
+    out = tmp_path / "mc3d"
+    assert main(["montecarlo", "--scenario", "default3d", "--runs", "3", "--jobs", "1", "--controller", "chained",
+                 "--controller", "pi", "--quiet", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert len(rows) == 6 and all(r["bound_violations"] == "0" for r in rows)
+    by_arm = {arm: [r for r in rows if r["arm"] == arm] for arm in ("chained", "pi")}
+    for a, b in zip(*by_arm.values()):  # every controller on the same draws
+        assert a["registration_dz_mm"] == b["registration_dz_mm"] and a["kappa_disturbance2"] == b["kappa_disturbance2"]
+    assert float(rows[0]["registration_dx_mm"]) != 0.0  # default3d's spreads are drawn
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["per_controller"]["chained"]["runs"] == 3
+    assert main(["montecarlo", "--scenario", "default3d", "--runs", "2", "--oracle-preop", "--out", str(out)]) == 2

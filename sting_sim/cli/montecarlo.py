@@ -15,7 +15,9 @@ from controllers.laws import DEFAULT_LAW, LAWS
 from planner.errors import InputError
 from planner.io import atomic_write_bytes, atomic_write_json, check_output_dir, output_batch
 from planner.limits import MAX_JOBS, MAX_RUNS, check_at_most
+from planner.bundled import resolve_scenario
 from planner.workspace import Workspace, plan
+from planner.workspace3d import Workspace3D
 from sting_sim import montecarlo as mc
 from sting_sim.cli.args import check_seed
 from sting_sim.signals import sigint_deferred
@@ -58,10 +60,25 @@ def replan_arms(args) -> tuple[list[float], float, float]:
     return list(dict.fromkeys(float(e) for e in everies)), float(observe), float(sigma)
 
 
+def is_3d(scenario) -> bool:
+    """True for a 3-D scenario file (schema sting-scenario3d/1) or bundled name."""
+    from planner.io import read_toml
+    from planner.scenario3d import SCHEMA as SCHEMA_3D
+
+    return read_toml(resolve_scenario(scenario), "scenario").get("schema") == SCHEMA_3D
+
+
 def prepare(args):
-    """(workspace, spreads, selected candidate, controllers) from the command line."""
+    """(workspace, spreads, selected candidate, controllers) from the command line; a Workspace3D
+    for a 3-D scenario."""
     controllers = _check_args(args)
-    ws = Workspace.from_scenario(args.scenario)
+    if is_3d(args.scenario):
+        if args.oracle_preop or any(getattr(args, "replan_every", None) or ()):
+            raise InputError(f"{args.scenario} is a 3-D scenario: its study follows the pre-operative plan "
+                             "(--oracle-preop and --replan-every are 2-D only)")
+        ws = Workspace3D.from_scenario(args.scenario)
+    else:
+        ws = Workspace.from_scenario(args.scenario)
     scenario = ws.scenario
     overrides = {name: getattr(args, name, None) for name in mc.SPREAD_NAMES}
     spreads = mc.spreads_from(scenario.montecarlo, overrides, str(args.scenario))
@@ -106,8 +123,11 @@ def run(args) -> int:
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
     everies, observe, sigma = replan_arms(args)
-    tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.oracle_preop,
-                          everies, observe, sigma, getattr(args, "replan_start", "tip"))
+    if isinstance(ws, Workspace3D):
+        tasks = mc.make_tasks_3d(ws.scenario.path, spreads, chosen, args.runs, args.seed, controllers)
+    else:
+        tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.oracle_preop,
+                              everies, observe, sigma, getattr(args, "replan_start", "tip"))
     arms = list(dict.fromkeys(t.arm for t in tasks))
     with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
         with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:

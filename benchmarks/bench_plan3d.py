@@ -22,9 +22,11 @@ The OMPL baseline (ompl_vana_owen):
   interpolation as distance_at, written for one point since OMPL calls it once per state);
   motions checked by the space's VanaOwenMotionValidator at states every 0.25 mm of Vana-Owen
   path length (validity resolution 0.25 mm / getMaximumExtent()).
-- start: the query's entry point and insertion direction; goal: the exact state at the target
-  point with the arrival direction of our selected path (the fan's axis, the chord, when we
-  select none), since the Vana-Owen space steers to a full state.
+- start: the query's entry point and insertion direction. Goal: exact states (ob.GoalStates) at
+  the target point, since the Vana-Owen space steers to a full state, in two variants: (1) the
+  arrival direction of our selected path (only where we select one; OMPL is then told our
+  answer's arrival), (2) all the fan's arrival directions (the same 61 or 121 of the query's
+  cone that our planner tries), which asks OMPL the same question as ours.
 - "first solution": RRT* stopped at its first exact solution (an infinite cost threshold),
   at most `seconds`; "RRT* 1 s": RRT* run for `seconds`, path-length objective.
 - figures from the path interpolated every 0.25 mm: length, minimum clearance, largest |kappa|
@@ -36,6 +38,7 @@ The OMPL baseline (ompl_vana_owen):
 """
 
 import argparse
+from collections import Counter
 import math
 import statistics
 import sys
@@ -53,6 +56,7 @@ from planner.path3d import frame_from_tangent  # noqa: E402
 
 OMPL_MAX_PITCH = math.pi / 3
 CHECK_MM = 0.25
+OMPL_SEED = 1
 
 
 def default_table(repeats: int):
@@ -60,11 +64,12 @@ def default_table(repeats: int):
     ws = Workspace3D.from_scenario("default3d")
     build = time.perf_counter() - t0
     query = ws.query()
-    totals, stages = [], {}
+    totals, cpu, stages = [], [], {}
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = plan(query, ws)
         totals.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         for name, t in result.timings_s.items():
             stages.setdefault(name, []).append(t)
     total = statistics.median(totals)
@@ -74,11 +79,15 @@ def default_table(repeats: int):
           f"kappa_max {query.kappa_max:g} /mm, D_c {query.clearance_mm:g} mm:")
     print(f"  whole plan on a built workspace: median {total * 1e3:.0f} ms over {repeats} runs "
           f"(min {min(totals) * 1e3:.0f}, max {max(totals) * 1e3:.0f}; goal <= 1000 ms, {total:.2f}x the goal)")
+    print(f"  CPU time of this process per plan: median {statistics.median(cpu) * 1e3:.0f} ms "
+          f"(all threads; less affected by the other helpers' load than the wall time)")
     print(f"  workspace build, once per volume (volume load + 3-D EDT): {build * 1e3:.0f} ms")
-    for name, t in stages.items():
+    for name, t in ((k, statistics.median(v)) for k, v in stages.items()):
         print(f"  {name:40s} {t * 1e3:8.1f} ms  ({t / total * 100:4.1f} %)")
     print(f"  feasible {len(feasible)} of {len(result.candidates)}; feasible only through the obstacle cost "
           f"{len(rescued)} (goal >= 1); cubics feasible {len(feasible) - len(rescued)}")
+    print("  candidates by stage/status: " + ", ".join(f"{k} {v}" for k, v in sorted(Counter(
+        f"{c.stage}/{c.status}" for c in result.candidates).items())))
     chosen = result.selected_candidate
     if chosen is not None:
         print(f"  selected: {chosen.stage}, order {chosen.order}, length {chosen.length:.1f} mm, clearance "
@@ -113,7 +122,31 @@ def random_table(ws: Workspace3D, queries: list) -> list:
     print("  median per stage: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in stage_medians.items()))
     for i, message in crashes:
         print(f"  CRASH query {i}: {message}")
+    failed = [(q, r) for q, r in zip(queries, results) if r is not None and r.selected is None]
+    statuses = Counter(c.status for _, r in failed for c in r.candidates)
+    print(f"  the {len(failed)} failed: their candidates' statuses " + ", ".join(f"{k} {v}" for k, v in statuses.most_common())
+          + f"; straight chord clear of D_c in {sum(chord_clear(ws, q) for q, _ in failed)} of them "
+          f"(in {sum(chord_clear(ws, q) for q in queries)} of all {len(queries)})")
+    bad = [i for i, r in enumerate(results) if r is not None and r.selected is not None and not dense_ok(ws, r)]
+    print(f"  selected paths re-checked every 0.05 mm (trilinear clearance >= D_c, finite-difference "
+          f"|kappa| <= kappa_max + 1e-5): {len(bad)} fail" + (f" (queries {bad})" if bad else ""))
     return results
+
+
+def chord_clear(ws, q) -> bool:
+    """Whether the straight segment from start to target keeps D_c (sampled every 0.25 mm)."""
+    a, b = np.array(q.start_p), np.array(q.target_p)
+    n = int(np.ceil(np.linalg.norm(b - a) / CHECK_MM)) + 1
+    return bool(ws.field.distance_at(a + np.linspace(0, 1, n)[:, None] * (b - a)).min() >= q.clearance_mm)
+
+
+def dense_ok(ws, result) -> bool:
+    q, path = result.query, result.selected_candidate.path
+    samples = path.sample(0.05)
+    clearance = ws.field.distance_at(samples.p).min()
+    max_k = np.hypot(samples.kappa1, samples.kappa2).max()
+    return bool(clearance >= q.clearance_mm - 1e-9 and max_k <= q.kappa_max + 1e-5
+                and curvature_jump(path.sample(CHECK_MM).p)[0] <= q.kappa_max + 1e-5)
 
 
 # OMPL
@@ -185,8 +218,9 @@ def brain_points(ws: Workspace3D) -> np.ndarray:
     return ws.volume.grid.voxel_to_world(ijk)
 
 
-def ompl_vana_owen(ws, query, arrival, brain, seconds: float, ob, og):
-    """{label: (time [s], figures or None)} of the two RRT* runs (module docstring)."""
+def ompl_vana_owen(ws, query, arrivals, brain, seconds: float, ob, og):
+    """{label: (time [s], figures or None)} of the two RRT* runs (module docstring) to the goal
+    states at the target point with the unit arrival tangents `arrivals` (M, 3), world frame."""
     frame = ChordFrame(query)
     lo, hi = frame.local(brain).min(axis=0) - 2.0, frame.local(brain).max(axis=0) + 2.0
     valid = _validity_checker(ws, frame)
@@ -202,16 +236,14 @@ def ompl_vana_owen(ws, query, arrival, brain, seconds: float, ob, og):
         ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
         si.setStateValidityCheckingResolution(CHECK_MM / space.getMaximumExtent())
-        start, goal = space.allocState(), space.allocState()
-        for state, p, t in ((start, query.start_p, np.array(query.start_R)[:, 0]), (goal, query.target_p, arrival)):
-            x = frame.local(p)
-            state[0], state[1], state[2] = (float(v) for v in x)
-            yaw, pitch = frame.yaw_pitch(t)
-            state.setYaw(yaw)
-            state.setPitch(pitch)
-        ss.setStartAndGoalStates(start, goal)
+        start = _state(space, frame, query.start_p, np.array(query.start_R)[:, 0])
+        ss.setStartState(start)
+        goal = ob.GoalStates(si)
+        for t in arrivals:
+            goal.addState(_state(space, frame, query.target_p, t))
+        ss.setGoal(goal)
         objective = ob.PathLengthOptimizationObjective(si)
-        if stop_at_first:
+        if stop_at_first:  # any path satisfies an infinite threshold: RRT* stops at its first
             objective.setCostThreshold(ob.Cost(float("inf")))
         ss.setOptimizationObjective(objective)
         ss.setPlanner(og.RRTstar(si))
@@ -233,24 +265,38 @@ def ompl_vana_owen(ws, query, arrival, brain, seconds: float, ob, og):
     return out
 
 
+def _state(space, frame, p, tangent):
+    """A Vana-Owen state at world point p [mm] with world unit tangent, in the chord frame."""
+    state = space.allocState()
+    x = frame.local(p)
+    state[0], state[1], state[2] = (float(v) for v in x)
+    yaw, pitch = frame.yaw_pitch(tangent)
+    state.setYaw(yaw)
+    state.setPitch(pitch)
+    return state
+
+
 def our_figures(ws, result):
-    """(length, clearance, max|kappa| estimated, curvature jump, max |pitch| in the chord frame) of the selected path."""
+    """(length, clearance, max|kappa| estimated, curvature jump, max |pitch| in the chord frame,
+    max angle from the chord) of the selected path."""
     chosen = result.selected_candidate
     samples = chosen.path.sample(CHECK_MM)
     frame = ChordFrame(result.query)
     pitch = max(abs(frame.yaw_pitch(t)[1]) for t in samples.T)
+    off_chord = float(np.arccos(np.clip(samples.T @ frame.Q[:, 0], -1.0, 1.0)).max())
     max_k, jump = curvature_jump(samples.p)
-    return chosen.length, chosen.min_clearance_mm, max_k, jump, pitch
+    return chosen.length, chosen.min_clearance_mm, max_k, jump, pitch, off_chord
 
 
 def _row(label, t, figures):
     if figures is None:
-        return f"  {label:28s} {t:7.3f}s   no exact solution"
-    length, clearance, max_k, jump = figures
-    return f"  {label:28s} {t:7.3f}s {length:7.1f}mm {clearance:9.2f}mm {max_k:9.5f} {jump:12.2e}"
+        return f"  {label:36s} {t:7.3f}s   no exact solution"
+    length, clearance, max_k, jump = figures[:4]
+    return f"  {label:36s} {t:7.3f}s {length:7.1f}mm {clearance:9.2f}mm {max_k:9.5f} {jump:12.2e}"
 
 
-HEADER = f"  {'':28s} {'time':>8s} {'length':>8s} {'clearance':>10s} {'max|kappa|':>9s} {'kappa jump':>12s} (/mm)"
+HEADER = f"  {'':36s} {'time':>8s} {'length':>8s} {'clearance':>10s} {'max|kappa|':>9s} {'kappa jump':>12s} (/mm)"
+GOALS = ("our selected arrival", "the fan's arrivals")
 
 
 def ompl_tables(ws, default_query, default_result, queries, results, seconds):
@@ -262,49 +308,56 @@ def ompl_tables(ws, default_query, default_result, queries, results, seconds):
         print("OMPL baseline skipped: pip install ompl==2.0.1")
         return
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(OMPL_SEED)  # RRT* samples at random: a fixed seed makes a run repeatable (on one machine)
     brain = brain_points(ws)
     print(f"OMPL Vana-Owen RRT* (R = 1/kappa_max, |pitch| <= {math.degrees(OMPL_MAX_PITCH):.0f} deg from the "
-          f"chord plane, checked every {CHECK_MM} mm), default3d:")
+          f"chord plane, checked every {CHECK_MM} mm), default3d; goal: the target with {GOALS[0]} "
+          f"(1 state) or {GOALS[1]} ({len(default_query.directions)} states):")
     print(HEADER)
-    arrival = np.array(default_result.selected_candidate.direction)
-    length, clearance, max_k, jump, pitch = our_figures(ws, default_result)
-    print(_row("ours (selected)", sum(default_result.timings_s.values()), (length, clearance, max_k, jump))
-          + f"  (max |pitch| {math.degrees(pitch):.0f} deg)")
-    for label, (t, figures) in ompl_vana_owen(ws, default_query, arrival, brain, seconds, ob, og).items():
-        print(_row(f"OMPL {label}", t, figures))
+    ours = our_figures(ws, default_result)
+    print(_row("ours (selected)", sum(default_result.timings_s.values()), ours)
+          + f"  (max |pitch| {math.degrees(ours[4]):.1f} deg, max angle to chord {math.degrees(ours[5]):.1f} deg)")
+    for short, arrivals in (("our arrival", [default_result.selected_candidate.direction]),
+                            ("fan's arrivals", default_query.directions)):
+        for label, (t, figures) in ompl_vana_owen(ws, default_query, arrivals, brain, seconds, ob, og).items():
+            print(_row(f"OMPL {label}, {short}", t, figures))
     if not queries:
         return
     rows = []
     for q, r in zip(queries, results):
         ours = our_figures(ws, r) if r is not None and r.selected is not None else None
-        arrival = np.array(r.selected_candidate.direction) if ours else np.subtract(q.target_p, q.start_p)
-        rows.append((ours, ompl_vana_owen(ws, q, arrival / np.linalg.norm(arrival), brain, seconds, ob, og)))
+        runs = {GOALS[1]: ompl_vana_owen(ws, q, q.directions, brain, seconds, ob, og)}
+        if ours is not None:
+            runs[GOALS[0]] = ompl_vana_owen(ws, q, [r.selected_candidate.direction], brain, seconds, ob, og)
+        rows.append((ours, runs))
     print()
-    print(f"OMPL Vana-Owen RRT* on {len(rows)} randomized queries (goal: our selected arrival, else the chord):")
-    labels = list(rows[0][1])
-    for label in labels:
-        found = [o[label] for _, o in rows if o[label][1] is not None]
-        both = [(ours, o[label][1]) for ours, o in rows if ours is not None and o[label][1] is not None]
-        line = f"  {label:16s} solved {len(found):3d} of {len(rows)}"
-        if found:
-            line += (f", median time {statistics.median(t for t, _ in found):.3f} s, median clearance "
-                     f"{statistics.median(f[1] for _, f in found):.2f} mm, median max|kappa| "
-                     f"{statistics.median(f[2] for _, f in found):.5f} /mm, median curvature jump "
-                     f"{statistics.median(f[3] for _, f in found):.2e} /mm (max {max(f[3] for _, f in found):.2e})")
-        print(line)
-        if both:
-            ratio = statistics.median(o[0] / u[0] for u, o in both)
-            print(f"    on the {len(both)} queries both solved: median length OMPL / ours {ratio:.3f}, "
-                  f"median clearance ours {statistics.median(u[1] for u, _ in both):.2f} mm vs OMPL "
-                  f"{statistics.median(o[1] for _, o in both):.2f} mm")
-    ours = [u for u, _ in rows if u is not None]
-    if ours:
-        print(f"  ours (selected) on {len(ours)} of {len(rows)}: median clearance {statistics.median(u[1] for u in ours):.2f} mm, "
-              f"median curvature jump {statistics.median(u[3] for u in ours):.2e} /mm (max {max(u[3] for u in ours):.2e}), "
-              f"max |pitch| from the chord plane {math.degrees(max(u[4] for u in ours)):.0f} deg")
-    only_ompl = sum(u is None and o[labels[0]][1] is not None for u, o in rows)
-    only_ours = sum(u is not None and o[labels[0]][1] is None and o[labels[1]][1] is None for u, o in rows)
-    print(f"  solved only by OMPL (first-solution run): {only_ompl}; only by ours (neither OMPL run): {only_ours}")
+    solved_ours = [u for u, _ in rows if u is not None]
+    print(f"OMPL Vana-Owen RRT* on {len(rows)} randomized queries; ours solved {len(solved_ours)}:")
+    if solved_ours:
+        print(f"  ours (selected): median clearance {statistics.median(u[1] for u in solved_ours):.2f} mm, median "
+              f"curvature jump {statistics.median(u[3] for u in solved_ours):.2e} /mm (max {max(u[3] for u in solved_ours):.2e}), "
+              f"max |pitch| from the chord plane {math.degrees(max(u[4] for u in solved_ours)):.1f} deg, "
+              f"max angle to the chord {math.degrees(max(u[5] for u in solved_ours)):.1f} deg")
+    for goal in GOALS[::-1]:
+        asked = [(u, runs[goal]) for u, runs in rows if goal in runs]
+        print(f"  goal {goal} ({len(asked)} queries):")
+        for label in next(iter(asked))[1]:
+            found = [o[label] for _, o in asked if o[label][1] is not None]
+            line = f"    {label:16s} solved {len(found):3d} of {len(asked)}"
+            if found:
+                line += (f", median time {statistics.median(t for t, _ in found):.3f} s (max {max(t for t, _ in found):.3f}), "
+                         f"median clearance {statistics.median(f[1] for _, f in found):.2f} mm, median max|kappa| "
+                         f"{statistics.median(f[2] for _, f in found):.5f} /mm, median curvature jump "
+                         f"{statistics.median(f[3] for _, f in found):.2e} /mm (max {max(f[3] for _, f in found):.2e})")
+            print(line)
+            both = [(u, o[label][1]) for u, o in asked if u is not None and o[label][1] is not None]
+            if both:
+                print(f"      on the {len(both)} both solved: median length OMPL / ours "
+                      f"{statistics.median(f[0] / u[0] for u, f in both):.3f}, median clearance ours "
+                      f"{statistics.median(u[1] for u, _ in both):.2f} mm vs OMPL {statistics.median(f[1] for _, f in both):.2f} mm")
+        solved = [any(o[1] is not None for o in runs.values()) for _, runs in asked]
+        print(f"    solved only by OMPL (either run): {sum(s and u is None for s, (u, _) in zip(solved, asked))}; "
+              f"only by ours: {sum(not s and u is not None for s, (u, _) in zip(solved, asked))}")
 
 
 def main():

@@ -94,7 +94,7 @@ def default_table(repeats: int):
               f"{chosen.min_clearance_mm:.2f} mm, max|kappa| {chosen.max_abs_kappa:.5f} /mm, "
               f"max|dkappa/ds| {chosen.max_abs_dkappa:.2e} /mm^2, curvature jump (0.25 mm finite differences) "
               f"{curvature_jump(chosen.path.sample(CHECK_MM).p)[1]:.2e} /mm")
-    return ws, query, result
+    return total, query, result
 
 
 def random_table(ws: Workspace3D, queries: list) -> list:
@@ -117,6 +117,10 @@ def random_table(ws: Workspace3D, queries: list) -> list:
           f"of which the selected path came from the obstacle cost in {rescued}")
     print(f"  time per query: median {statistics.median(times) * 1e3:.0f} ms, p90 "
           f"{np.percentile(times, 90) * 1e3:.0f} ms, max {max(times) * 1e3:.0f} ms (query {int(np.argmax(times))})")
+    ok = [t for t, r in zip(times, results) if r is not None and r.selected is not None]
+    no = [t for t, r in zip(times, results) if r is not None and r.selected is None]
+    if ok and no:
+        print(f"  median time of the solved {statistics.median(ok) * 1e3:.0f} ms, of the failed {statistics.median(no) * 1e3:.0f} ms")
     stage_medians = {k: statistics.median(r.timings_s[k] for r in results if r is not None)
                      for k in (results[0] or results[-1]).timings_s}
     print("  median per stage: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in stage_medians.items()))
@@ -125,12 +129,17 @@ def random_table(ws: Workspace3D, queries: list) -> list:
     failed = [(q, r) for q, r in zip(queries, results) if r is not None and r.selected is None]
     statuses = Counter(c.status for _, r in failed for c in r.candidates)
     print(f"  the {len(failed)} failed: their candidates' statuses " + ", ".join(f"{k} {v}" for k, v in statuses.most_common())
-          + f"; straight chord clear of D_c in {sum(chord_clear(ws, q) for q, _ in failed)} of them "
+          + f"; {sum(crosses_midline(q) for q, _ in failed)} of them cross the midline (MNI x changes sign; "
+          f"the interhemispheric fissure is Avoid); straight chord clear of D_c in {sum(chord_clear(ws, q) for q, _ in failed)} of them "
           f"(in {sum(chord_clear(ws, q) for q in queries)} of all {len(queries)})")
     bad = [i for i, r in enumerate(results) if r is not None and r.selected is not None and not dense_ok(ws, r)]
     print(f"  selected paths re-checked every 0.05 mm (trilinear clearance >= D_c, finite-difference "
           f"|kappa| <= kappa_max + 1e-5): {len(bad)} fail" + (f" (queries {bad})" if bad else ""))
     return results
+
+
+def crosses_midline(q) -> bool:
+    return q.start_p[0] * q.target_p[0] < 0
 
 
 def chord_clear(ws, q) -> bool:
@@ -299,7 +308,7 @@ HEADER = f"  {'':36s} {'time':>8s} {'length':>8s} {'clearance':>10s} {'max|kappa
 GOALS = ("our selected arrival", "the fan's arrivals")
 
 
-def ompl_tables(ws, default_query, default_result, queries, results, seconds):
+def ompl_tables(ws, default_s, default_query, default_result, queries, results, seconds):
     try:
         from ompl import base as ob
         from ompl import geometric as og
@@ -315,7 +324,7 @@ def ompl_tables(ws, default_query, default_result, queries, results, seconds):
           f"(1 state) or {GOALS[1]} ({len(default_query.directions)} states):")
     print(HEADER)
     ours = our_figures(ws, default_result)
-    print(_row("ours (selected)", sum(default_result.timings_s.values()), ours)
+    print(_row("ours (selected; median plan time)", default_s, ours)
           + f"  (max |pitch| {math.degrees(ours[4]):.1f} deg, max angle to chord {math.degrees(ours[5]):.1f} deg)")
     for short, arrivals in (("our arrival", [default_result.selected_candidate.direction]),
                             ("fan's arrivals", default_query.directions)):
@@ -369,7 +378,7 @@ def main():
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     t_all = time.perf_counter()
-    _, query, result = default_table(args.repeats)
+    default_s, query, result = default_table(args.repeats)
     print()
     t0 = time.perf_counter()
     ws = mni_workspace()
@@ -377,7 +386,7 @@ def main():
     print(f"(MNI workspace and {len(queries)} queries built in {time.perf_counter() - t0:.1f} s, seed {args.seed})")
     results = random_table(ws, queries)
     print()
-    ompl_tables(ws, query, result, queries[: args.ompl_queries], results[: args.ompl_queries], args.seconds)
+    ompl_tables(ws, default_s, query, result, queries[: args.ompl_queries], results[: args.ompl_queries], args.seconds)
     print()
     print(f"(all in {time.perf_counter() - t_all:.0f} s; wall times on a shared 2-core machine, under load)")
 

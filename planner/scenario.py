@@ -102,22 +102,33 @@ def linspace_thetas(theta_min: float, theta_max: float, count: int) -> tuple[flo
     return tuple(theta_min + i * step for i in range(count))
 
 
+SCHEMAS = {"sting-scenario/1": "`sting-sim plan`", "sting-scenario3d/1": "`sting-sim plan3d`"}
+
+
+def read_scenario_table(path: Path, schema: str, top: dict, required) -> dict:
+    """A scenario file's TOML table with its schema (else naming the command for the schema it
+    has), its top-level keys and their types, and its required keys checked (InputError)."""
+    data = read_toml(path, "scenario")
+    if data.get("schema", schema) != schema:
+        other = SCHEMAS.get(data["schema"]) if isinstance(data["schema"], str) else None
+        hint = f"; it is a scenario for {other}" if other else ""
+        raise InputError(f"{path}: schema must be {schema!r}, got {data['schema']!r}{hint}")
+    unknown = set(data) - set(top)
+    if unknown:
+        raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(top)}")
+    for key, kind in top.items():
+        if key in data:
+            _typed(data[key], kind, f"{path}: {key}")
+    for key in required:
+        if key not in data:
+            raise InputError(f"{path}: missing '{key}'")
+    return data
+
+
 def load_scenario(path) -> Scenario:
     """Read and type-check a scenario TOML file (the query's semantic checks happen in planner.workspace)."""
     path = Path(path)
-    data = read_toml(path, "scenario")
-    if data.get("schema", SCHEMA) != SCHEMA:
-        hint = "; it is a 3-D scenario: use `sting-sim plan3d`" if data["schema"] == "sting-scenario3d/1" else ""
-        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
-    unknown = set(data) - set(_TOP)
-    if unknown:
-        raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")
-    for key, kind in _TOP.items():
-        if key in data:
-            _typed(data[key], kind, f"{path}: {key}")
-    for key in _REQUIRED:
-        if key not in data:
-            raise InputError(f"{path}: missing '{key}'")
+    data = read_scenario_table(path, SCHEMA, _TOP, _REQUIRED)
     start, target, fan = (_section(data, k, path) for k in ("start", "target", "fan"))
     weights, solver = _section(data, "weights", path), _section(data, "solver", path)
     kappas = fan.get("arrival_kappas")

@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import InputError
-from planner.io import read_toml
-from planner.scenario import _section, _typed
+from planner.scenario import _section, _typed, read_scenario_table
 
 SCHEMA = "sting-scenario3d/1"
 _TOP = {"schema": str, "name": str, "description": str, "volume": str, "probe": str,
@@ -71,19 +70,7 @@ def _vector(table, key, n, where, default=None):
 def load_scenario_3d(path) -> Scenario3D:
     """Read and type-check a 3-D scenario TOML file."""
     path = Path(path)
-    data = read_toml(path, "3-D scenario")
-    if data.get("schema", SCHEMA) != SCHEMA:
-        hint = "; it is a 2-D scenario: use `sting-sim plan`" if data["schema"] == "sting-scenario/1" else ""
-        raise InputError(f"{path}: schema must be {SCHEMA!r}, got {data['schema']!r}{hint}")
-    unknown = set(data) - set(_TOP)
-    if unknown:
-        raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP)}")
-    for key, kind in _TOP.items():
-        if key in data:
-            _typed(data[key], kind, f"{path}: {key}")
-    for key in _REQUIRED:
-        if key not in data:
-            raise InputError(f"{path}: missing '{key}'")
+    data = read_scenario_table(path, SCHEMA, _TOP, _REQUIRED)
     start, target, cone, weights, solver = (_section(data, k, path, _SECTIONS, _OPTIONAL)
                                             for k in ("start", "target", "cone", "weights", "solver"))
     return Scenario3D(

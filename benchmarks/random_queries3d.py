@@ -6,7 +6,9 @@ Rules, all in the volume's world frame (NIfTI RAS, mm):
   border (the outside of the brain), by an exact EDT with the voxel sizes.
 - entry: a voxel centre with 5 <= depth <= 6 mm and clearance (the workspace's distance to any
   Avoid) >= 5 mm, whose inward normal (the gradient of depth) is within 1 rad of the direction to
-  the target: a burr hole on the near side.
+  the target: a burr hole on the near side; on the upper convexity (MNI z >= ENTRY_MIN_Z_MM) and
+  in the target's hemisphere, both at least MIDLINE_MM from the midline (x = 0), as burr holes
+  are (no entry on the medial fissure or the basal cisterns, no path across the midline).
 - target: a voxel centre with depth >= 20 mm, clearance >= 5 mm and level Careful (deep grey),
   Common or Accessible (white matter), 50-90 mm from the entry.
 - insertion direction: the entry-to-target chord tilted by a uniform random angle in [0, 0.1] rad
@@ -36,6 +38,8 @@ MIN_CLEARANCE_MM = 5.0
 DISTANCE_MM = (50.0, 90.0)
 MAX_NORMAL_ANGLE = 1.0  # rad, between the entry's inward normal and the direction to the target
 MAX_TILT = 0.1  # rad, between the insertion direction and the chord
+ENTRY_MIN_Z_MM = 0.0  # MNI z of the entry: above the AC-PC plane
+MIDLINE_MM = 5.0  # |x| of entry and target
 TARGET_LEVELS = LEVELS[:3]  # Accessible, Common, Careful
 
 
@@ -89,6 +93,9 @@ def random_queries3d(ws: Workspace3D, count: int, seed: int = 0) -> list:
         if not DISTANCE_MM[0] <= distance <= DISTANCE_MM[1]:
             continue
         if math.acos(np.clip(normals[e] @ chord / distance, -1.0, 1.0)) >= MAX_NORMAL_ANGLE:
+            continue
+        x_e, x_t = entry_p[e][0], target_p[t][0]
+        if entry_p[e][2] < ENTRY_MIN_Z_MM or min(abs(x_e), abs(x_t)) < MIDLINE_MM or x_e * x_t < 0:
             continue
         out.append(ws.query(start_p=tuple(entry_p[e]), start_direction=tuple(_tilted(chord, rng)),
                             target_p=tuple(target_p[t]), cone_deg=CONE_DEG, count=COUNT, kappa_max=KAPPA_MAX))

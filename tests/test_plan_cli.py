@@ -97,7 +97,7 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
     (["--start", "121,85,0,0"], "start and target are the same point"),
     (["--map", "/nonexistent.png"], "not found"),
     (["--kappa-max", "0.02"], "exceeds the probe's limit 0.01 /mm"),
-    (["--scenario", "nosuch"], "bundled scenarios: default, left, paper"),
+    (["--scenario", "nosuch"], "bundled scenarios: default, default3d, left, paper"),
 ])
 def test_bad_plan_input_one_line_exit_2_and_no_files(cli, tmp_path, extra, words):
     out = tmp_path / "out"

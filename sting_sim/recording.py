@@ -94,6 +94,20 @@ def _add_cspace_outline(meshcat, field_):
         meshcat.SetLine(f"/cspace/{i}", _xz(x, y, DEPTH["cspace"]), 2.0, Rgba(1.0, 0.4, 0.8, 1))
 
 
+def quiet_meshcat() -> Meshcat:
+    """A Meshcat on any free port (so runs can share a machine), opened without its INFO line:
+    it only builds a scene for StaticHtml(), its server is never used."""
+    params = MeshcatParams()
+    params.port = 0
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)
+    try:
+        return Meshcat(params)
+    finally:
+        drake_log.setLevel(level)
+
+
 def write_recording(html_path, riskmap, field_, candidates, selected, log, probe_diameter_mm, window,
                     target_at=None):
     """Build the scene and the animation and save Meshcat's StaticHtml() atomically. With on-line
@@ -103,13 +117,7 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
     candidates: [(status, x, y)] in mm; selected: (x, y) of the selected path or None;
     log: a SimLog; window: (x0, x1, y0, y1) [mm] in the planner frame, shown whole and centred in the
     browser pane at any size (the longer side of the pane shows more of the map around it)."""
-    params = MeshcatParams()
-    params.port = 0  # any free port, so runs can share a machine
-    drake_log = logging.getLogger("drake")
-    level = drake_log.level
-    drake_log.setLevel(logging.WARNING)  # Meshcat announces its (unused) server at INFO level
-    meshcat = Meshcat(params)
-    drake_log.setLevel(level)
+    meshcat = quiet_meshcat()
     with tempfile.TemporaryDirectory() as tmp:
         _add_map(meshcat, riskmap, Path(tmp))
         _add_cspace_outline(meshcat, field_)
@@ -159,8 +167,11 @@ def _add_replans(meshcat, replans):
                         SUPERSEDED_RGBA)
 
 
-def _animate_replans(meshcat, replans):
-    times = [r["t"] / PLAYBACK_SPEEDUP for r in replans if r["status"] == "replanned"]
+def animate_replans(meshcat, times_s) -> None:
+    """Replanned path i (meshcat paths /replans/i/current and /replans/i/superseded) appears at
+    run time times_s[i] [s] and fades once the next one supersedes it (playback PLAYBACK_SPEEDUP
+    times faster); call between StartRecording and StopRecording."""
+    times = [t / PLAYBACK_SPEEDUP for t in times_s]
     for i, t in enumerate(times):
         nxt = times[i + 1] if i + 1 < len(times) else None
         meshcat.SetProperty(f"/replans/{i}/current", "visible", False, 0.0)
@@ -185,7 +196,7 @@ def _animate(meshcat, log, probe_diameter_mm, target_at=None):
         v, f = _ribbon(log.x[a:b], log.y[a:b], probe_diameter_mm, DEPTH["body"])
         meshcat.SetTriangleMesh(f"/body/{j}", v, f, Rgba(1.0, 0.55, 0.1, 0.55))
     meshcat.StartRecording(FPS, False)
-    _animate_replans(meshcat, log.replans)
+    animate_replans(meshcat, [r["t"] for r in log.replans if r["status"] == "replanned"])
     duration = log.t[-1] / PLAYBACK_SPEEDUP
     for j in range(BODY_SEGMENTS):
         meshcat.SetProperty(f"/body/{j}", "visible", False, 0.0)

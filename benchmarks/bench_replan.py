@@ -5,7 +5,7 @@ comparison, final error p95, bound violations, replan time p95 and the total tim
 >= 99 % with replanning, final error p95 <= 1 mm, no bound violations, replan time p95 <= 50 ms,
 the 1000-run two-arm study <= 5 min. Not a test.
 
-    python benchmarks/bench_replan.py [--runs 1000] [--start tip|reference]
+    python benchmarks/bench_replan.py [--runs 1000] [--start reference|tip]
 """
 
 import argparse
@@ -25,7 +25,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--start", choices=("tip", "reference"), default="tip",
+    parser.add_argument("--start", choices=("tip", "reference"), default="reference",
                         help="where a replanned path starts (planner.replan.ReplanSettings.start_from)")
     args = parser.parse_args()
     ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), scheduler=None, runs=args.runs, seed=args.seed, jobs=2,

@@ -5,16 +5,23 @@ intra-operative observations, when to replan and how. World frame of `planner.fr
 How a replan is made (`replan`): from the tip's estimated state (x, y, theta from the tracker,
 smoothed by `smoothed_progress` and `smoothed_tip`; kappa = k_offset x offset from the encoder),
 or with ReplanSettings.start_from = "reference" from the current path's state at the tip's
-progress, to the latest target estimate (`predict_target`). The remainder of the
-current path from its progress s0 (kappa(s0 + sigma), length S - s0) is re-aimed at a fan of
-arrival headings around the current arrival heading by minimum-norm Newton steps
-(planner.optimize.polish_batch) from the tip's posture, evaluated exactly
-(planner.fan.evaluate_batch) and selected by eq. 10 (planner.evaluation.select); if none of those is
-feasible, the full planner (planner.fan.plan_fans: cubics, then the obstacle and bound
-optimisation) plans the query from the tip over the same fan of headings. On the bundled
-plans, which use the whole tracking-margin bound, re-aiming alone seldom stays within
-kappa_max: the full planner then does most replans. The new path
-starts at the tip's state, so curvature is continuous at the switch.
+progress, to the latest target estimate (`predict_target`). The remainder of the current path
+from its progress s0 (kappa(s0 + sigma), length S - s0) is re-aimed at a fan of arrival
+headings around the current arrival heading (`_reaimed`):
+  1. by Newton steps on the end point that change the curvature least in L2 over the
+     remainder (`smooth_polish`), evaluated exactly (planner.fan.evaluate_batch);
+  2. if none of those is feasible, the same rows deformed with the curvature bounds and the
+     clearance active (planner.batch_optimize.optimize_batch, warm-started from step 1): the
+     bundled plans bend at the whole tracking-margin kappa_max over half their length, so a
+     correction that bends further there must move the bend elsewhere;
+  3. where the estimate is out of reach of both, the points ReplanSettings.partial_fractions
+     of the way from the current path's end to it are tried in the same batch, and the
+     farthest feasible one is aimed at (the next replan tries the estimate again);
+and the eq. 10 choice (planner.evaluation.select) among the feasible rows is taken. With
+ReplanSettings.full_planner, the full planner (planner.fan.plan_fans: cubics, then the obstacle
+and bound optimisation) is the last resort when steps 1-2 cannot reach the estimate itself; it
+is off by default: on the bundled scenario it rarely finds what steps 1-2 miss and costs 3-10
+times as much. The new path starts at the tip's state, so curvature is continuous at the switch.
 
 Clearance rule: the tip may already be closer than D_c to Avoid (its tracking error), and every
 path from there would count as colliding. Candidates must keep
@@ -31,12 +38,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from planner.batch_optimize import BatchProblem, optimize_batch
 from planner.optimize import polish_batch
 from planner.cspace import ClearanceField
-from planner.curvature_path import CurvaturePath, shifted_coeffs
+from planner.curvature_path import CurvaturePath, end_state_and_jacobian, shifted_coeffs
 from planner.evaluation import select
 from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans
 from planner.riskmap import RiskMap
+from planner.spiral import wrap_angle
 
 CLEARANCE_MARGIN_MM = 0.25
 MIN_REMAINING_MM = 5.0
@@ -130,8 +139,15 @@ class ReplanSettings:
     headings: int = 11
     half_width_rad: float = 0.3
     pose_window: int = 20  # tracker samples averaged for the tip's pose (smoothed_tip)
-    start_from: str = "tip"  # "tip": the tracked tip state; "reference": the current path's state at the progress
+    # "reference": the current path's state at the tip's progress (its curvature within the bounds);
+    # "tip": the tracked tip state, whose nominal curvature carries the gain error and often exceeds kappa_max
+    start_from: str = "reference"
     tolerance_mm: float = 0.1  # a scheduled replan is skipped while the path's end is this close to the estimate
+    # where the estimate cannot be reached within the bounds and the clearance, the points this
+    # far from the current path's end towards it are tried (the largest feasible one is aimed at)
+    partial_fractions: tuple[float, ...] = (0.67, 0.33)
+    full_planner: bool = False  # the full planner (planner.fan.plan_fans) as the last resort
+    prior_shift_mm: float = PRIOR_SHIFT_MM  # the estimator's prior std of the full shift per axis
 
     @property
     def on(self) -> bool:
@@ -185,6 +201,7 @@ class ReplanOutcome:
     stage: str | None
     clearance_mm: float
     plan_time_s: float
+    fraction: float = 1.0  # how far towards the estimate the new path aims (1: at it; see _reaimed)
 
 
 def relaxed_clearance(world: ReplanWorld, tip_xy) -> float:
@@ -206,35 +223,133 @@ def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current
                     clearance_mm=clearance, kappa_max=kappa_max)
     field_ = replace(world.field, clearance_mm=clearance)
     thetas = theta_T + np.linspace(-settings.half_width_rad, settings.half_width_rad, settings.headings)
-    chosen, stage, why = _reaimed(query, thetas, current, s0, world.riskmap, field_), "re-aimed", ""
-    if chosen is None and not full_planner:
-        why = "no re-aimed candidate feasible (full planner skipped: it failed for an estimate within "\
-              f"{RETRY_FULL_MM:g} mm)"
-    elif chosen is None:
-        result = plan_fans([replace(query, thetas=tuple(float(t) for t in thetas))], world.riskmap, field_)[0]
-        chosen, stage, why = result.selected_candidate, "full planner", result.failure_summary()
+    fractions = (1.0,) + tuple(settings.partial_fractions)
+    chosen, fraction = _reaimed(query, thetas, current, s0, world.riskmap, field_, fractions)
+    stage, why = (None, "") if chosen is None else (chosen.stage, "")
+    if chosen is None or fraction < 1.0:
+        if not (full_planner and settings.full_planner):
+            why = "no re-aimed candidate feasible"
+        else:
+            result = plan_fans([replace(query, thetas=tuple(float(t) for t in thetas))], world.riskmap, field_)[0]
+            if result.selected_candidate is not None:
+                chosen, stage, fraction = result.selected_candidate, "full planner", 1.0
+            why = result.failure_summary()
     elapsed = time.perf_counter() - t0
     if chosen is None:
         return ReplanOutcome(f"kept: {why} from the tip to the target estimate", None, None, None, clearance, elapsed)
-    return ReplanOutcome("replanned", chosen.path, chosen.theta_T, stage, clearance, elapsed)
+    if fraction < 1.0:
+        stage = f"{stage}, {fraction:.0%} of the way to the estimate"
+    return ReplanOutcome("replanned", chosen.path, chosen.theta_T, stage, clearance, elapsed, fraction)
 
 
-def _reaimed(query: PlanQuery, thetas, current: CurvaturePath, s0: float, riskmap, field_):
-    """The eq. 10 choice among the current path's remainder re-aimed at each (target, heading),
-    or None when none of them is feasible."""
+def _reaimed(query: PlanQuery, thetas, current: CurvaturePath, s0: float, riskmap, field_, fractions=(1.0,)):
+    """(candidate, fraction): the eq. 10 choice among the current path's remainder re-aimed at each
+    heading and at the points `fractions` of the way from the current path's end to the target,
+    the largest fraction with a feasible candidate; (None, 0) when none is feasible. First by
+    minimum-norm Newton steps on the end point alone (cheap, and enough when the shift asks for
+    little more curvature); if none reaches the target itself, the same rows are deformed with
+    the bounds and the clearance active (planner.batch_optimize.optimize_batch, warm-started from
+    the re-aimed remainders): the bundled plans use the whole curvature bound, so a re-aimed
+    remainder usually exceeds it where the path already bends hardest, and the optimisation
+    moves that bend elsewhere. A target beyond what the bounds and the clearance allow is then
+    approached as far as they do."""
     n = len(thetas)
     coeffs = shifted_coeffs(current.coeffs, s0)
     coeffs[0] = query.start[3]
     length = max(current.length - s0, 1.0)
-    starts = np.tile(np.array(query.start, float), (n, 1))
-    goals = np.column_stack([np.full(n, query.target[0]), np.full(n, query.target[1]), thetas,
-                             np.full(n, query.target[2])])
-    coeffs, lengths, ok = polish_batch(starts, goals, np.tile(coeffs, (n, 1)), np.full(n, length))
-    rows = [i for i in range(n) if ok[i] and math.isfinite(lengths[i])]
-    if not rows:
-        return None
-    paths = [CurvaturePath(tuple(query.start[:3]), coeffs[i], float(lengths[i])) for i in rows]
-    candidates = [_make_candidate(float(thetas[i]), query.target[2], p, "re-aimed", *verdict)
-                  for i, p, verdict in zip(rows, paths, evaluate_batch(paths, riskmap, field_, query))]
+    end, target = current.end_state()[:2], np.asarray(query.target[:2], float)
+    aims = np.array([end + f * (target - end) for f in fractions])
+    rows_f = np.repeat(np.arange(len(fractions)), n)
+    B = len(rows_f)
+    starts = np.tile(np.array(query.start, float), (B, 1))
+    goals = np.column_stack([aims[rows_f], np.tile(thetas, len(fractions)), np.full(B, query.target[2])])
+    init = np.tile(coeffs, (B, 1)), np.full(B, length)
+    polished, lengths, ok = smooth_polish(starts, goals, *init, kappa_scale=query.kappa_max)
+    ok &= np.isfinite(lengths) & np.isfinite(polished).all(axis=1)
+    exact = _feasible_rows(query, goals, starts, polished, lengths, np.flatnonzero(ok), riskmap, field_, "re-aimed")
+    if exact and min(exact) < n:  # the target itself
+        return _best(query, [c for k, c in exact.items() if k < n]), 1.0
+    warm_coeffs = np.where(ok[:, None], polished, init[0])
+    warm_lengths = np.where(ok, lengths, init[1])
+    central = np.abs(np.arange(n) - (n - 1) / 2) <= BOUNDED_HEADINGS / 2
+    rows = np.flatnonzero(np.tile(central, len(fractions)))
+    bounded = _reaimed_with_bounds(query, goals[rows], starts[rows], warm_coeffs[rows], warm_lengths[rows],
+                                   riskmap, field_)
+    bounded = {int(rows[k]): c for k, c in bounded.items()}
+    found = {**exact, **bounded}
+    if not found:
+        return None, 0.0
+    f = min(rows_f[k] for k in found)
+    return _best(query, [c for k, c in found.items() if rows_f[k] == f]), float(fractions[f])
+
+
+LENGTH_WEIGHT = 1e-4  # a 1 mm change of length weighs as a uniform 1 % change of kappa_max (smooth_polish)
+
+
+def smooth_polish(starts, goals, coeffs, S, kappa_scale: float, steps: int = 8):
+    """Newton steps onto the end-point goals (starts (B, 4), goals (B, 4) world frame, coeffs
+    (B, n+1) with coeffs[:, 0] held, S (B,) [mm]) that each change the curvature as little as
+    possible in L2 over the path, int dkappa(s)^2 ds, with a length change dS weighing
+    LENGTH_WEIGHT kappa_scale^2 S dS^2 [1/mm]: unlike polish_batch's minimum norm in the
+    coefficients, which piles a correction into the highest powers (the far end of the path),
+    the change is spread over the whole remainder. Returns coeffs, S and which rows meet the
+    goals within polish_batch's tolerances (its final steps)."""
+    coeffs, S = np.array(coeffs, float), np.array(S, float)
+    n = coeffs.shape[1] - 1
+    k = np.arange(1, n + 1)
+    hilbert = 1.0 / (k[:, None] + k[None, :] + 1.0)  # int_0^1 u^(j+k) du: dkappa = sum a_k u^k, a_k = dc_k S^k
+    for _ in range(steps):
+        end, J = end_state_and_jacobian(starts[:, :3], coeffs, S)
+        r = end - goals
+        r[:, 2] = wrap_angle(r[:, 2])
+        Ja = J.copy()
+        Ja[:, :, :-1] /= S[:, None, None] ** k  # in the a_k
+        M = np.zeros((len(S), n + 1, n + 1))
+        M[:, :n, :n] = S[:, None, None] * hilbert
+        M[:, n, n] = LENGTH_WEIGHT * kappa_scale**2 * S
+        with np.errstate(all="ignore"):
+            MinvJt = np.linalg.solve(M, np.swapaxes(Ja, 1, 2))  # M is positive definite
+            try:
+                y = np.linalg.solve(Ja @ MinvJt, -r[..., None])
+            except np.linalg.LinAlgError:  # a degenerate row (the end point's Jacobian loses rank)
+                y = np.linalg.pinv(Ja @ MinvJt) @ -r[..., None]
+            dq = (MinvJt @ y)[..., 0]
+        dq = np.where(np.isfinite(dq), dq, 0.0)
+        coeffs[:, 1:] += dq[:, :-1] / S[:, None] ** k
+        S += dq[:, -1]
+    return polish_batch(starts, goals, coeffs, S, steps=2)
+
+
+REAIM_ORDER = 7  # polynomial order of the bounded re-aim (the bundled plans' max_order)
+BOUNDED_HEADINGS = 3  # the bounded re-aim deforms this many central headings of the fan per aim point: on
+# replans recorded in the Monte Carlo study, 3 kept every success of 11 at a third of the time
+BOUNDED_SPACING_MM = 2.0  # planner.batch_optimize's trapezoid spacing there (the exact check samples every 0.25 mm)
+BOUNDED_MAX_ITER = None  # its iterations (None: its own default)
+
+
+def _reaimed_with_bounds(query, goals, starts, coeffs, lengths, riskmap, field_) -> dict:
+    """The rows deformed with the bounds active from (coeffs, lengths): {row: feasible candidate}."""
+    problem = BatchProblem(starts, goals, query.kappa_max, query.dkappa_max, field_)
+
+    def accept(rows, c, S):  # the exact check, mid-optimisation (as planner.fan does)
+        paths = [CurvaturePath(tuple(starts[i, :3]), c[k], float(S[k])) for k, i in enumerate(rows)]
+        return np.array([not v for v, _ in evaluate_batch(paths, riskmap, field_, query)], bool)
+
+    order = max(REAIM_ORDER, coeffs.shape[1] - 1)
+    outcome = optimize_batch(problem, coeffs, lengths, order, accept, BOUNDED_SPACING_MM, BOUNDED_MAX_ITER)
+    return _feasible_rows(query, goals, starts, outcome.coeffs, outcome.length, np.flatnonzero(outcome.success),
+                          riskmap, field_, "re-aimed within the bounds")
+
+
+def _feasible_rows(query, goals, starts, coeffs, lengths, rows, riskmap, field_, stage) -> dict:
+    """{row: candidate} of the paths `rows` (coeffs, lengths from `starts`) that are feasible."""
+    paths = [CurvaturePath(tuple(starts[i, :3]), coeffs[i], float(lengths[i])) for i in rows]
+    verdicts = evaluate_batch(paths, riskmap, field_, query) if paths else []
+    return {int(i): _make_candidate(float(goals[i, 2]), query.target[2], p, stage, *v)
+            for i, p, v in zip(rows, paths, verdicts) if not v[0]}
+
+
+def _best(query, candidates):
+    """The eq. 10 choice among feasible candidates."""
     candidates, best = select(candidates, query.weights)
-    return None if best is None else candidates[best]
+    return candidates[best]

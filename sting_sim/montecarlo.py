@@ -115,7 +115,7 @@ class Task:
     replan_every_mm: float = 0.0  # on-line replanning every this many mm (0: the pre-operative plan)
     observe_every_mm: float = 5.0  # target imaging every this many mm of insertion
     target_sigma_mm: float = 0.3  # imaging noise per axis [mm]
-    replan_start: str = "tip"  # planner.replan.ReplanSettings.start_from
+    replan_start: str = "reference"  # planner.replan.ReplanSettings.start_from
 
     @property
     def arm(self) -> str:
@@ -195,11 +195,13 @@ def _run_task(task: Task) -> dict:
         from sting_sim.replanning import make_setup
 
         setup = make_setup(query, riskmap, field_, probe, path, theta_T, d.target_shift, task.replan_every_mm,
-                           task.observe_every_mm, task.target_sigma_mm, d.noise_seed, task.replan_start)
+                           task.observe_every_mm, task.target_sigma_mm, d.noise_seed, task.replan_start,
+                           sp.target_shift_mm if sp.target_shift_mm > 0 else None)
     log = simulate(path, probe, riskmap.grid, config, dist, reference, setup)
     theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), theta_T)
     metrics = score(log, reference, field_, probe, target, theta_T, speed)
-    return {**row, **metrics, "wall_s": log.wall_s, "_replan_times_s": [r["plan_time_s"] for r in log.replans]}
+    return {**row, **metrics, "wall_s": log.wall_s, "_replan_times_s": [r["plan_time_s"] for r in log.replans],
+            "_replan_stages": [r["stage"] if r["status"] == "replanned" else "kept" for r in log.replans]}
 
 
 def _plan_or_none(query, ws):
@@ -273,8 +275,17 @@ def summarise(rows: list[dict], arms: list[str]) -> dict:
             "percentiles": pct,
             "replans": int(sum(r.get("replans", 0) for r in simulated)),
             "replan_time_s": _replan_times([t for r in mine for t in r.get("_replan_times_s", ())]),
+            "replans_by_outcome": _count([s for r in mine for s in r.get("_replan_stages", ())]),
         }
     return out
+
+
+def _count(labels) -> dict:
+    """How many replans each stage produced ('kept': the path was kept), most first."""
+    counts = {}
+    for label in labels:
+        counts[label] = counts.get(label, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def _replan_times(times) -> dict | None:
@@ -371,7 +382,7 @@ def _execute_dask(tasks, scheduler, rows, progress, stop):
 
 def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers,
                oracle_preop: bool = False, replan_every=(0.0,), observe_every_mm: float = 5.0,
-               target_sigma_mm: float = 0.3, replan_start: str = "tip"):
+               target_sigma_mm: float = 0.3, replan_start: str = "reference"):
     """One task per run and arm, every arm on the same draws: each controller with each
     `replan_every` [mm] (0: the pre-operative plan kept), and with `oracle_preop` an extra arm
     per controller planned to each run's shifted target before insertion."""

@@ -111,7 +111,8 @@ class Replanner(LeafSystem):
         if new_estimate:
             arrival = depth + path.length - progress
             estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
-                                                              setup.motion.length_mm, sigma_mm=setup.imaging.sigma_mm))
+                                                              setup.motion.length_mm, setup.settings.prior_shift_mm,
+                                                              sigma_mm=setup.imaging.sigma_mm))
         predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
         every = setup.settings.every_mm
@@ -142,7 +143,8 @@ class Replanner(LeafSystem):
             current = VersionedReference(PathReference(outcome.path), current.version + 1)
             theta_T = outcome.theta_T
             record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
-                          theta_T=float(theta_T), version=current.version)
+                          theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
+                          aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
                               window, failed_at)
 
@@ -172,15 +174,19 @@ def query_from_plan(record: dict, path_theta_T: float, max_order: int = 7) -> Pl
 
 def make_setup(query: PlanQuery, riskmap, field_, probe, path: CurvaturePath, theta_T: float, shift_mm,
                every_mm: float, observe_every_mm: float = 5.0, sigma_mm: float = 0.3, seed: int = 0,
-               start_from: str = "tip") -> ReplanSetup:
+               start_from: str = "reference", prior_shift_mm: float | None = None) -> ReplanSetup:
     """The setup of one run: the target at query.target moves by `shift_mm` (dx, dy) linearly over
     the planned length of `path`; observed every `observe_every_mm` with noise `sigma_mm`; the
-    replanning budget is the probe's control error and the curvature cap the governor's."""
+    replanning budget is the probe's control error and the curvature cap the governor's;
+    `prior_shift_mm` is the estimator's prior std of the shift per axis (None: PRIOR_SHIFT_MM)."""
     from sting_sim.run import actuator_model
 
     world = ReplanWorld(query, riskmap, field_, probe.outer_diameter_mm / 2,
                         actuator_model(probe, probe.speed_mm_s).kappa_command_max)
     motion = TargetMotion(tuple(map(float, query.target[:2])), tuple(map(float, shift_mm)), float(path.length))
-    return ReplanSetup(ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm, start_from=start_from),
+    settings = ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm, start_from=start_from)
+    if prior_shift_mm is not None:
+        settings = replace(settings, prior_shift_mm=float(prior_shift_mm))
+    return ReplanSetup(settings,
                        world, motion,
                        TargetImaging(observe_every_mm, sigma_mm, seed), theta_T)

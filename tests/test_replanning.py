@@ -11,7 +11,9 @@ import pytest
 from controllers.reference import PathReference
 from planner import Workspace, plan
 from planner.curvature_path import CurvaturePath, polyval, shifted_coeffs
-from planner.replan import (ReplanSettings, TargetImaging, TargetMotion, predict_target, replan_reason)
+from planner.optimize import polish_batch
+from planner.replan import (ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
+                            replan_reason, smooth_polish)
 from sting_sim.diagram import Disturbances
 from sting_sim.replanning import make_setup
 from sting_sim.run import RunConfig, actuator_model, simulate
@@ -29,11 +31,11 @@ def planned():
     return ws, query, plan(query, ws).selected_candidate
 
 
-def run(every, dist=Disturbances(), shift=SHIFT, sigma=0.3, controller="chained"):
+def run(every, dist=Disturbances(), shift=SHIFT, sigma=0.3, controller="chained", start="reference"):
     ws, query, chosen = planned()
     probe = ws.probe
     setup = make_setup(query, ws.riskmap, ws.field, probe, chosen.path, chosen.theta_T, shift, every, 5.0, sigma,
-                       dist.seed)
+                       dist.seed, start)
     ref = PathReference(chosen.path)
     log = simulate(chosen.path, probe, ws.riskmap.grid, RunConfig(controller=controller), dist, ref, setup)
     theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), chosen.theta_T)
@@ -81,6 +83,55 @@ def test_the_shifted_polynomial_is_the_remainder_of_the_path():
     assert np.allclose(polyval(shifted_coeffs(c, 12.5), sigma), polyval(c, 12.5 + sigma), rtol=0, atol=1e-15)
 
 
+def branch(s0):
+    """The bundled plan, its remainder's start state at progress s0 [mm] and a replanning world."""
+    ws, query, chosen = planned()
+    path = chosen.path
+    head = CurvaturePath(path.start, path.coeffs, s0).end_state()
+    world = ReplanWorld(query, ws.riskmap, ws.field, ws.probe.outer_diameter_mm / 2,
+                        actuator_model(ws.probe, ws.probe.speed_mm_s).kappa_command_max)
+    return world, chosen, (*head[:3], float(path.kappa(s0)))
+
+
+def test_the_smooth_re_aim_spreads_a_correction_that_the_minimum_norm_step_piles_up():
+    """The bundled plan bends at 99.97 % of kappa_max: aiming its remainder 0.5 mm short."""
+    world, chosen, tip = branch(10.0)
+    path, k_max = chosen.path, world.query.kappa_max
+    starts = np.array([tip])
+    goals = np.array([[world.query.target[0], world.query.target[1] + 0.5, chosen.theta_T, 0.0]])
+    init = np.array([shifted_coeffs(path.coeffs, 10.0)]), np.array([path.length - 10.0])
+    results = [polish_batch(starts, goals, *init), smooth_polish(starts, goals, *init, kappa_scale=k_max)]
+    (c_mn, S_mn, ok_mn), (c_sm, S_sm, ok_sm) = results
+    assert ok_mn[0] and ok_sm[0]
+    assert CurvaturePath(tip[:3], c_mn[0], S_mn[0]).curvature_bounds()[0] > 1.5 * k_max
+    assert CurvaturePath(tip[:3], c_sm[0], S_sm[0]).curvature_bounds()[0] <= k_max
+
+
+def test_a_shift_beyond_the_bent_remainder_is_reached_with_the_bounds_active():
+    world, chosen, tip = branch(10.0)
+    target = np.array(world.query.target[:2]) + (-0.5, 0.0)
+    out = replan(world, ReplanSettings(every_mm=5.0), tip, target, chosen.path, 10.0, chosen.theta_T)
+    assert out.status == "replanned" and out.stage == "re-aimed within the bounds" and out.fraction == 1.0
+    assert np.hypot(*(out.path.end_state()[:2] - target)) <= 1e-6
+    k, dk = out.path.curvature_bounds()
+    assert k <= world.query.kappa_max and dk <= world.query.dkappa_max
+    samples = out.path.sample(0.25)
+    assert world.field.distance_at(samples.x, samples.y).min() >= world.query.clearance_mm
+
+
+def test_an_estimate_out_of_reach_is_approached_as_far_as_the_bounds_allow():
+    world, chosen, tip = branch(10.0)
+    target = np.array(world.query.target[:2]) + (-2.0, 0.0)  # no plan reaches it even from the entry
+    out = replan(world, ReplanSettings(every_mm=5.0), tip, target, chosen.path, 10.0, chosen.theta_T)
+    assert out.status == "replanned" and 0 < out.fraction < 1 and "of the way" in out.stage
+    before, after = (np.hypot(*(p.end_state()[:2] - target)) for p in (chosen.path, out.path))
+    assert after <= before - 0.5
+    assert out.path.curvature_bounds()[0] <= world.query.kappa_max
+    none = replan(world, ReplanSettings(every_mm=5.0, partial_fractions=()), tip, target, chosen.path, 10.0,
+                  chosen.theta_T)
+    assert none.path is None and none.status.startswith("kept: ")
+
+
 # --- the closed loop -----------------------------------------------------------------------------
 
 def test_a_3mm_brain_shift_is_reached_within_1mm_with_replanning_and_missed_without():
@@ -106,7 +157,7 @@ def test_each_replan_starts_at_the_recorded_tip_with_its_curvature_and_no_jump_i
     ws, _, _ = planned()
     act = actuator_model(ws.probe, ws.probe.speed_mm_s)
     for dist in (Disturbances(), NOISY):
-        log, _, _ = run(5.0, dist)
+        log, _, _ = run(5.0, dist, start="tip")
         done = [r for r in log.replans if r["status"] == "replanned"]
         assert done and all(r["status"].startswith("kept: ") for r in log.replans if r not in done)
         for r in done:
@@ -121,8 +172,25 @@ def test_each_replan_starts_at_the_recorded_tip_with_its_curvature_and_no_jump_i
             truth = np.array([log.x[k], log.y[k], log.theta[k]])
             tol = (0.3, 0.3, np.deg2rad(1.0)) if dist.noisy else (1e-4, 1e-4, 1e-5)
             assert np.all(np.abs(np.array(r["tip"][:3]) - truth) <= tol)
-            assert np.hypot(*(path.end_state()[:2] - r["target_estimate"])) <= 1e-6
+            assert np.hypot(*(path.end_state()[:2] - r["aimed_at"])) <= 1e-6
+            if r["aim_fraction"] == 1.0:
+                assert np.hypot(*np.subtract(r["aimed_at"], r["target_estimate"])) <= 1e-6
             assert r["plan_time_s"] > 0 and r["inserted_mm"] == pytest.approx(r["t"] * ws.probe.speed_mm_s)
+
+
+def test_each_replan_from_the_reference_branches_off_the_path_followed_with_its_curvature():
+    ws, _, chosen = planned()
+    log, _, _ = run(5.0, NOISY)
+    previous = chosen.path
+    done = [r for r in log.replans if r["status"] == "replanned"]
+    assert len(done) >= 3 and all(r["start_from"] == "reference" for r in done)
+    for r in done:
+        samples = previous.sample(0.02)
+        k = int(np.argmin(np.hypot(samples.x - r["tip"][0], samples.y - r["tip"][1])))
+        assert np.hypot(samples.x[k] - r["tip"][0], samples.y[k] - r["tip"][1]) <= 0.02
+        assert abs(samples.kappa[k] - r["tip"][3]) <= 0.02 * 1e-3 + 1e-9  # dkappa_max x the sampling step
+        previous = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"]), r["length"])
+        assert previous.coeffs[0] == r["tip"][3] and previous.curvature_bounds()[0] <= ws.query().kappa_max
 
 
 @pytest.mark.parametrize("gain", [-0.2, 0.2])

@@ -157,9 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="intra-operative imaging of the target every MM of insertion (default 5)")
     p.add_argument("--target-sigma", type=float, default=0.3, metavar="MM",
                    help="imaging noise std per axis [mm] (default 0.3, ultrasound-like)")
-    p.add_argument("--replan-start", choices=("tip", "reference"), default="tip",
-                   help="a replanned path starts at the tracked tip (default) or branches off the current path at "
-                        "the tip's progress, keeping the error integral")
+    p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
+                   help="a replanned path branches off the current path at the tip's progress, keeping the error "
+                        "integral (default), or starts at the tracked tip")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
@@ -191,9 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "all on the same draws (default 0)")
     p.add_argument("--observe-every", type=float, metavar="MM", help="target imaging every MM of insertion (default 5)")
     p.add_argument("--target-sigma", type=float, metavar="MM", help="target imaging noise std per axis (default 0.3)")
-    p.add_argument("--replan-start", choices=("tip", "reference"), default="tip",
-                   help="where a replanned path starts: the tracked tip (default) or the current path at the tip's "
-                        "progress")
+    p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
+                   help="where a replanned path starts: the current path at the tip's progress (default) or the "
+                        "tracked tip")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, unit in (("gain_error_std", "relative"), ("kappa_disturbance_std", "1/mm"), ("noise_mm", "mm"),

@@ -107,7 +107,7 @@ def run(args) -> int:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
     everies, observe, sigma = replan_arms(args)
     tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.oracle_preop,
-                          everies, observe, sigma, getattr(args, "replan_start", "tip"))
+                          everies, observe, sigma, getattr(args, "replan_start", "reference"))
     arms = list(dict.fromkeys(t.arm for t in tasks))
     with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
         with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
@@ -117,7 +117,7 @@ def run(args) -> int:
         summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
                    "controllers": controllers, "oracle_preop": args.oracle_preop, "replan_every_mm": everies,
                    "observe_every_mm": observe, "target_sigma_mm": sigma,
-                   "replan_start": getattr(args, "replan_start", "tip"),
+                   "replan_start": getattr(args, "replan_start", "reference"),
                    "arms": [{"name": t.arm, "controller": t.controller, "replan_every_mm": t.replan_every_mm,
                              "oracle_preop": t.oracle_preop} for t in {t.arm: t for t in tasks}.values()],
                    "spreads": asdict(spreads), "completed": len(rows), "interrupted": interrupted,

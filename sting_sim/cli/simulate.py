@@ -65,7 +65,7 @@ class ReplanOptions:
     every_mm: float = 0.0
     observe_every_mm: float = 5.0
     sigma_mm: float = 0.3
-    start_from: str = "tip"  # planner.replan.ReplanSettings.start_from
+    start_from: str = "reference"  # planner.replan.ReplanSettings.start_from
 
 
 def replan_options_from_args(args) -> ReplanOptions:
@@ -80,7 +80,7 @@ def replan_options_from_args(args) -> ReplanOptions:
         raise InputError(f"--observe-every must be > 0 mm, got {args.observe_every}")
     check_at_most("--target-sigma", args.target_sigma, MAX_NOISE_MM, "mm")
     return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma,
-                         getattr(args, "replan_start", "tip"))
+                         getattr(args, "replan_start", "reference"))
 
 
 def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceField, shift) -> None:

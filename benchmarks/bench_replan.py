@@ -49,6 +49,11 @@ def main():
               f"{s['runs_with_kappa_violations_in_design_range']}"
               + (f"  replans {t['count']}, time p50 {t['p50'] * 1e3:.1f} p95 {t['p95'] * 1e3:.1f} "
                  f"max {t['max'] * 1e3:.0f} ms" if t else ""))
+        if s.get("replans_by_outcome"):
+            print(f"  {'':22s} replans by outcome: {s['replans_by_outcome']}")
+    wall = {arm: sum(r.get("wall_s", 0.0) for r in rows if r["arm"] == arm) for arm in arms}
+    print("  simulation wall time per arm (summed over runs; shared cores, so compare ratios): "
+          + ", ".join(f"{arm} {w:.0f} s ({w / wall[arms[0]]:.2f} x)" for arm, w in wall.items()))
     by = {(r["arm"], r["run"]): bool(r["passed"]) for r in rows}
     a, b = arms
     pairs = np.array([(by[(a, i)], by[(b, i)]) for i in range(args.runs) if (a, i) in by and (b, i) in by])

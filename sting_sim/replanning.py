@@ -4,10 +4,10 @@ Every controller period it advances the insertion depth d = v t [mm], takes the 
 target observations that are due (planner.replan.TargetImaging, observing the moving target
 planner.replan.TargetMotion) and predicts where the target will be when the tip arrives
 (planner.replan.predict_target), keeps the Frenet errors of the last tracker samples on the
-current path (for planner.replan.smoothed_tip), asks planner.replan.replan_reason whether to replan, and if so
-plans from the tracked tip (its pose smoothed over the last samples, kappa = k_offset x encoder
-offset) with
-planner.replan.replan. Its abstract state holds the current path, its reference and version
+current path (for planner.replan.smoothed_tip), asks planner.replan.replan_reason whether to
+replan, and if so plans with planner.replan.replan from the current path's state at the tip's
+smoothed progress (start_from "reference", the default) or from the tracked tip (its pose
+smoothed over the last samples, kappa = k_offset x encoder offset). Its abstract state holds the current path, its reference and version
 number, the latest target estimate, the next scheduled depth and the records of every replan;
 the "reference" output feeds the tracking controller (controllers.systems), which restarts its
 progress on a new version.

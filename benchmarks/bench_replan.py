@@ -5,7 +5,7 @@ comparison, final error p95, bound violations, replan time p95 and the total tim
 >= 99 % with replanning, final error p95 <= 1 mm, no bound violations, replan time p95 <= 50 ms,
 the 1000-run two-arm study <= 5 min. Not a test.
 
-    python benchmarks/bench_replan.py [--runs 1000] [--start tip|reference]
+    python benchmarks/bench_replan.py [--runs 1000] [--start reference|tip]
 """
 
 import argparse
@@ -25,7 +25,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--start", choices=("tip", "reference"), default="tip",
+    parser.add_argument("--start", choices=("tip", "reference"), default="reference",
                         help="where a replanned path starts (planner.replan.ReplanSettings.start_from)")
     args = parser.parse_args()
     ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), scheduler=None, runs=args.runs, seed=args.seed, jobs=2,
@@ -49,6 +49,11 @@ def main():
               f"{s['runs_with_kappa_violations_in_design_range']}"
               + (f"  replans {t['count']}, time p50 {t['p50'] * 1e3:.1f} p95 {t['p95'] * 1e3:.1f} "
                  f"max {t['max'] * 1e3:.0f} ms" if t else ""))
+        if s.get("replans_by_outcome"):
+            print(f"  {'':22s} replans by outcome: {s['replans_by_outcome']}")
+    wall = {arm: sum(r.get("wall_s", 0.0) for r in rows if r["arm"] == arm) for arm in arms}
+    print("  simulation wall time per arm (summed over runs; shared cores, so compare ratios): "
+          + ", ".join(f"{arm} {w:.0f} s ({w / wall[arms[0]]:.2f} x)" for arm, w in wall.items()))
     by = {(r["arm"], r["run"]): bool(r["passed"]) for r in rows}
     a, b = arms
     pairs = np.array([(by[(a, i)], by[(b, i)]) for i in range(args.runs) if (a, i) in by and (b, i) in by])

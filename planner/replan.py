@@ -32,7 +32,6 @@ nominal makes the controller bend further); then |kappa0|, never beyond the gove
 kappa_max / (1 + u).
 """
 
-import math
 import time
 from dataclasses import dataclass, replace
 

@@ -15,7 +15,7 @@ equalities (position, arrival tangent, arrival curvature: planner.path3d.residua
 rows scaled by 1/L, 1, L) are kept in every step. World frame of planner.frame3d, mm, 1/mm.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,6 +30,7 @@ _ROW_POWERS = np.array([-1.0] * 3 + [0.0] * 2 + [1.0] * 2)  # end residual rows 
 _ACCEPT = np.array([ACCEPT_MM] * 3 + [ACCEPT_RAD] * 2 + [ACCEPT_KAPPA] * 2)
 _TOL = np.array([TOL_MM] * 3 + [TOL_RAD] * 2 + [TOL_KAPPA] * 2)
 POLISH_STEPS = 8
+_PER_ROW = ("start_p", "start_R", "start_kappa", "goal_p", "goal_T", "goal_kappa")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,10 @@ class BatchProblem3D:
     dkappa_max: float
     field: ClearanceField3D
     margin_mm: float = 0.5
+
+    def rows(self, index) -> "BatchProblem3D":
+        """The problems `index` selects (an index array), with the same limits and field."""
+        return replace(self, **{name: getattr(self, name)[index] for name in _PER_ROW})
 
 
 def optimize_batch_3d(problem: BatchProblem3D, coeffs1, coeffs2, lengths, order: int, accept=None,

@@ -21,6 +21,26 @@ def clearance_and_risk(s, on_map, distance_mm, risk):
     return clearance, eta
 
 
+def evaluate_in_chunks(paths: list, groups, figures, limits) -> list:
+    """(violations, metrics) of every path, whatever its dimension: `groups` (lists of indices
+    into `paths`) are evaluated together by `figures(group) -> (clearance [mm], risk [mm],
+    max |kappa| [1/mm], max |dkappa/ds| [1/mm²])`, arrays over the group's paths; then `verdict`
+    against `limits`."""
+    out = [None] * len(paths)
+    for rows in groups:
+        group = [paths[i] for i in rows]
+        for i, p, *values in zip(rows, group, *(np.asarray(v).tolist() for v in figures(group))):
+            out[i] = verdict(p.length, *values, limits)
+    return out
+
+
+def with_verdict(candidate, path, stage: str, violations, metrics):
+    """`candidate` (a 2-D or 3-D fan candidate) holding `path` from `stage`, with its verdict:
+    status the first violation or feasible, the metrics of `verdict`."""
+    status = violations[0] if violations else FEASIBLE
+    return replace(candidate, path=path, stage=stage, status=status, violations=tuple(violations), **metrics)
+
+
 def verdict(length: float, clearance: float, risk: float, max_k: float, max_dk: float, limits):
     """(violations, metrics) of one path; `limits` has kappa_max [1/mm], dkappa_max [1/mm²] and
     clearance_mm [mm] (a PlanQuery in 2-D or 3-D)."""

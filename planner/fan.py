@@ -19,7 +19,7 @@ from planner.batch_optimize import BatchProblem, optimize_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, curvature_bounds_batch, sample_batch
-from planner.evaluation import clearance_and_risk, select, verdict
+from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, with_verdict
 from planner.names import COLLISION, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
 from planner.optimize import Goal, optimize_path, polish_batch, retarget
 from planner.riskmap import RiskMap
@@ -107,13 +107,12 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
     risk eta = int r ds (r = level / 255 of the pixel under the path) sampled every 0.25 mm or
     less. Samples off the map count as clearance 0 and risk 1. Paths of one order are evaluated
     together; a path's figures do not depend on the others."""
-    out = [None] * len(paths)
     by_order = {}
     for i, p in enumerate(paths):
         by_order.setdefault(len(p.coeffs), []).append(i)
-    chunks = [rows[k : k + EVALUATE_CHUNK] for rows in by_order.values() for k in range(0, len(rows), EVALUATE_CHUNK)]
-    for rows in chunks:
-        group = [paths[i] for i in rows]
+    groups = [rows[k : k + EVALUATE_CHUNK] for rows in by_order.values() for k in range(0, len(rows), EVALUATE_CHUNK)]
+
+    def figures(group):
         start = np.array([p.start for p in group], float)
         coeffs = np.array([p.coeffs for p in group], float)
         length = np.array([p.length for p in group], float)
@@ -121,17 +120,16 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
         on_map = riskmap.grid.contains(x, y)
         r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
         clearance, risk = clearance_and_risk(s, on_map, field_.distance_at(x, y), riskmap.risk_at((r_idx, c_idx)))
-        max_k, max_dk = curvature_bounds_batch(coeffs, length)
-        for i, p, *figures in zip(rows, group, clearance.tolist(), risk.tolist(), max_k.tolist(), max_dk.tolist()):
-            out[i] = verdict(p.length, *figures, query)
-    return out
+        return (clearance, risk, *curvature_bounds_batch(coeffs, length))
+
+    return evaluate_in_chunks(paths, groups, figures, query)
 
 
 def _candidate(theta_T, kappa_T, path, stage, riskmap, field_, query):
-    return _make_candidate(theta_T, kappa_T, path, stage, *evaluate(path, riskmap, field_, query))
+    return make_candidate(theta_T, kappa_T, path, stage, *evaluate(path, riskmap, field_, query))
 
 
-def _make_candidate(theta_T, kappa_T, path, stage, violations, metrics):
+def make_candidate(theta_T, kappa_T, path, stage, violations, metrics):
     status = violations[0] if violations else FEASIBLE
     return Candidate(theta_T, kappa_T, status, violations, path, stage, **metrics)
 
@@ -197,12 +195,10 @@ def _deform_batched(out: list[Candidate], rows: _Rows, query: PlanQuery, riskmap
     rounds in which a rescued neighbour in the fan is re-aimed at a candidate still infeasible
     (and deformed from there when re-aiming alone does not make it feasible); last, SLSQP for the
     candidates Gauss-Newton brought below FINISH_MERIT of their start but not to feasibility."""
-    todo = [i for i, c in enumerate(out) if _worth_deforming(c, query)]
+    todo = [i for i, c in enumerate(out) if worth_deforming(c, query)]
     init = {i: out[i].path for i in todo}
-    merit = {}
-    for order in sorted({4, query.max_order}):
-        todo = [i for i in todo if out[i].status != FEASIBLE]
-        merit = _deform_rows(out, rows, todo, init, order, query, riskmap, field_)
+    optimise, evaluate = _optimiser_2d(rows, query, field_), lambda paths: evaluate_batch(paths, riskmap, field_, query)
+    merit = deform_in_orders(out, todo, init, sorted({4, query.max_order}), optimise, evaluate)
 
     def rescued(i, j):
         return (0 <= j < len(out) and rows.fan[j] == rows.fan[i] and out[j].status == FEASIBLE
@@ -220,11 +216,10 @@ def _deform_batched(out: list[Candidate], rows: _Rows, query: PlanQuery, riskmap
         verdicts = evaluate_batch([warm[i] for i, _ in pairs], riskmap, field_, query)
         for (i, _), (violations, metrics) in zip(pairs, verdicts):
             if not violations:
-                out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, warm[i], PenetrationCost.name,
-                                         violations, metrics)
+                out[i] = with_verdict(out[i], warm[i], PenetrationCost.name, violations, metrics)
         still = [i for i, _ in pairs if out[i].status != FEASIBLE]
         for order in sorted({warm[i].order for i in still}):
-            _deform_rows(out, rows, [i for i in still if warm[i].order == order], warm, order, query, riskmap, field_)
+            deform_in_orders(out, [i for i in still if warm[i].order == order], warm, [order], optimise, evaluate)
         todo = [i for i in todo if out[i].status != FEASIBLE]
     _finish_with_slsqp(out, rows, [i for i in todo if merit.get(i, 1.0) < FINISH_MERIT], init, query, riskmap, field_)
 
@@ -243,36 +238,46 @@ def _finish_with_slsqp(out, rows: _Rows, todo, init, query, riskmap, field_) -> 
                 out[i] = new
 
 
-def _deform_rows(out, rows: _Rows, todo, init, order, query, riskmap, field_) -> dict:
-    """Deform candidates `todo` at `order` from init[i], DEFORM_CHUNK at a time; keep a result
-    that is feasible or fails no more constraints than the candidate did, and make it the next
-    init. Returns each candidate's final merit relative to its start (planner.batch_optimize)."""
+def deform_in_orders(out: list, todo, init: dict, orders, optimise, evaluate) -> dict:
+    """The sting method's batched deformation loop, in 2-D and 3-D alike: for each order, the
+    candidates `todo` (indices into `out`) not yet feasible are deformed from init[i],
+    DEFORM_CHUNK at a time, by `optimise(chunk, order, init, accept) -> (paths, merits)` (a path
+    or None per row; `accept(paths) -> bool mask` is the exact check it may call mid-way); a
+    result is kept (in place) when it is feasible or fails no more constraints than the
+    candidate did, and becomes the next order's start. `evaluate(paths)` gives each path's
+    (violations, metrics). Returns the last order's merit per candidate (planner.batch_optimize)."""
     merit = {}
-    for k in range(0, len(todo), DEFORM_CHUNK):
-        merit.update(_deform_chunk(out, rows, todo[k : k + DEFORM_CHUNK], init, order, query, riskmap, field_))
+    for order in orders:
+        todo = [i for i in todo if out[i].status != FEASIBLE]
+        merit = {}
+        for k in range(0, len(todo), DEFORM_CHUNK):
+            chunk = todo[k : k + DEFORM_CHUNK]
+            paths, merits = optimise(chunk, order, init, lambda ps: np.array([not v for v, _ in evaluate(ps)], bool))
+            kept = [(i, p) for i, p in zip(chunk, paths) if p is not None]
+            for (i, p), (violations, metrics) in zip(kept, evaluate([p for _, p in kept])):
+                if not violations or len(violations) <= len(out[i].violations):
+                    out[i] = with_verdict(out[i], p, PenetrationCost.name, violations, metrics)
+                    init[i] = p
+            merit.update(zip(chunk, merits))
     return merit
 
 
-def _deform_chunk(out, rows: _Rows, todo, init, order, query, riskmap, field_) -> dict:
-    if not todo:
-        return {}
-    problem = BatchProblem(rows.starts[todo], rows.goals[todo], query.kappa_max, query.dkappa_max, field_)
-    width = max(len(init[i].coeffs) for i in todo)
-    coeffs = np.array([np.pad(init[i].coeffs, (0, width - len(init[i].coeffs))) for i in todo])
+def _optimiser_2d(rows: _Rows, query, field_):
+    """deform_in_orders' `optimise` for 2-D fan rows (planner.batch_optimize.optimize_batch)."""
+    def optimise(chunk, order, init, accept):
+        problem = BatchProblem(rows.starts[chunk], rows.goals[chunk], query.kappa_max, query.dkappa_max, field_)
+        width = max(len(init[i].coeffs) for i in chunk)
+        coeffs = np.array([np.pad(init[i].coeffs, (0, width - len(init[i].coeffs))) for i in chunk])
 
-    def accept(batch_rows, coeffs, lengths):  # evaluate_batch's exact check, mid-optimisation
-        paths = [rows.path(todo[k], c, S) for k, c, S in zip(batch_rows, coeffs, lengths)]
-        return np.array([not v for v, _ in evaluate_batch(paths, riskmap, field_, query)], bool)
+        def offer(batch_rows, coeffs, lengths):
+            return accept([rows.path(chunk[k], c, S) for k, c, S in zip(batch_rows, coeffs, lengths)])
 
-    outcome = optimize_batch(problem, coeffs, np.array([init[i].length for i in todo]), order, accept)
-    kept = [k for k, ok in enumerate(outcome.success) if ok]
-    paths = [rows.path(todo[k], outcome.coeffs[k], outcome.length[k]) for k in kept]
-    for k, path, (violations, metrics) in zip(kept, paths, evaluate_batch(paths, riskmap, field_, query)):
-        i = todo[k]
-        if not violations or len(violations) <= len(out[i].violations):
-            out[i] = _make_candidate(out[i].theta_T, out[i].kappa_T, path, PenetrationCost.name, violations, metrics)
-            init[i] = path
-    return {i: float(outcome.merit[k]) if outcome.success[k] else np.inf for k, i in enumerate(todo)}
+        outcome = optimize_batch(problem, coeffs, np.array([init[i].length for i in chunk]), order, offer)
+        paths = [rows.path(i, outcome.coeffs[k], outcome.length[k]) if ok else None
+                 for k, (i, ok) in enumerate(zip(chunk, outcome.success))]
+        return paths, np.where(outcome.success, outcome.merit, np.inf)
+
+    return optimise
 
 
 def _retarget_rows(out, rows: _Rows, pairs) -> dict:
@@ -290,7 +295,7 @@ def _retarget_rows(out, rows: _Rows, pairs) -> dict:
     return warm
 
 
-def _worth_deforming(c: Candidate, query: PlanQuery) -> bool:
+def worth_deforming(c: Candidate, query: PlanQuery) -> bool:
     if c.path is None or c.status == FEASIBLE:
         return False
     if query.method != "sting":
@@ -333,7 +338,7 @@ def plan_fans(queries: list[PlanQuery], riskmap: RiskMap, field_: ClearanceField
     candidates = []
     for (th, k), res in zip(labels, cubics):
         if res.success:
-            candidates.append(_make_candidate(th, k, res.path, "cubic", *next(verdicts)))
+            candidates.append(make_candidate(th, k, res.path, "cubic", *next(verdicts)))
         else:
             candidates.append(Candidate(th, k, NO_CONVERGENCE, (), None, "cubic"))
     timings["evaluate_cubics"] = time.perf_counter() - t0
@@ -345,7 +350,7 @@ def plan_fans(queries: list[PlanQuery], riskmap: RiskMap, field_: ClearanceField
         cost = cost or obstacle_costs(riskmap, field_, query.method)
         previous = None
         for i, c in enumerate(candidates):
-            if _worth_deforming(c, queries[rows.fan[i]]):
+            if worth_deforming(c, queries[rows.fan[i]]):
                 same_fan = i > 0 and rows.fan[i - 1] == rows.fan[i]
                 neighbour = previous if same_fan and previous is not None and previous.stage != "cubic" else None
                 candidates[i] = _deform(c, queries[rows.fan[i]], cost, riskmap, field_, neighbour)

@@ -18,10 +18,9 @@ import numpy as np
 
 from planner.batch_optimize3d import BatchProblem3D, optimize_batch_3d
 from planner.cspace3d import ClearanceField3D
-from planner.evaluation import clearance_and_risk, select, verdict
-from planner.fan import CLEARANCE_SPACING_MM, DEFORM_CHUNK, EVALUATE_CHUNK, PlanResult, _worth_deforming
-from planner.costs import PenetrationCost
-from planner.names import FEASIBLE, NO_CONVERGENCE
+from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, with_verdict
+from planner.fan import CLEARANCE_SPACING_MM, EVALUATE_CHUNK, PlanResult, deform_in_orders, worth_deforming
+from planner.names import NO_CONVERGENCE
 from planner.path3d import CurvaturePath3D, curvature_bounds_3d_batch, frame_from_tangent, pad_coeffs, sample_batch_3d
 from planner.spiral3d import solve_cubic3d_arrays
 from planner.volume import RiskVolume
@@ -91,23 +90,20 @@ def evaluate_batch_3d(paths: list[CurvaturePath3D], volume: RiskVolume, field_: 
     the trilinear clearance and the risk of the voxel under the path (nearest voxel centre),
     sampled every 0.25 mm or less and accumulated as in 2-D (planner.evaluation). Samples
     outside the volume count as clearance 0 and risk 1."""
-    out = [None] * len(paths)
-    for k in range(0, len(paths), EVALUATE_CHUNK):
-        group = paths[k : k + EVALUATE_CHUNK]
+    groups = [range(k, min(k + EVALUATE_CHUNK, len(paths))) for k in range(0, len(paths), EVALUATE_CHUNK)]
+
+    def figures(group):
         c1, c2 = pad_coeffs([p.coeffs1 for p in group], [p.coeffs2 for p in group])
-        p0, R0 = np.array([p.p0 for p in group]), np.array([p.R0 for p in group])
         length = np.array([p.length for p in group])
-        s, points, _ = sample_batch_3d(p0, R0, c1, c2, length, CLEARANCE_SPACING_MM)
+        s, points, _ = sample_batch_3d(np.array([p.p0 for p in group]), np.array([p.R0 for p in group]), c1, c2,
+                                       length, CLEARANCE_SPACING_MM)
         inside = volume.grid.contains(points)
         distance = field_.distance_at(points.reshape(-1, 3)).reshape(inside.shape)
-        voxel = np.rint(volume.grid.world_to_voxel(points)).astype(int)
-        voxel = np.clip(voxel, 0, np.array(volume.grid.shape) - 1)
-        risk = volume.risk_at((voxel[..., 0], voxel[..., 1], voxel[..., 2]))
-        clearance, eta = clearance_and_risk(s, inside, distance, risk)
-        max_k, max_dk = curvature_bounds_3d_batch(c1, c2, length)
-        for j, (p, *figures) in enumerate(zip(group, clearance.tolist(), eta.tolist(), max_k.tolist(), max_dk.tolist())):
-            out[k + j] = verdict(p.length, *figures, limits)
-    return out
+        voxel = np.clip(np.rint(volume.grid.world_to_voxel(points)).astype(int), 0, np.array(volume.grid.shape) - 1)
+        clearance, eta = clearance_and_risk(s, inside, distance, volume.risk_at((voxel[..., 0], voxel[..., 1], voxel[..., 2])))
+        return (clearance, eta, *curvature_bounds_3d_batch(c1, c2, length))
+
+    return evaluate_in_chunks(paths, groups, figures, limits)
 
 
 def plan_fan_3d(query: PlanQuery3D, volume: RiskVolume, field_: ClearanceField3D) -> PlanResult:
@@ -127,16 +123,18 @@ def plan_fan_3d(query: PlanQuery3D, volume: RiskVolume, field_: ClearanceField3D
     paths = [CurvaturePath3D(start_p[i], start_R[i], cubics.coeffs1[i], cubics.coeffs2[i], cubics.length[i])
              if ok else None for i, ok in enumerate(cubics.success)]
     verdicts = iter(evaluate_batch_3d([p for p in paths if p is not None], volume, field_, query))
-    candidates = [_candidate(d, query.target_kappa, p, "cubic", *next(verdicts)) if p is not None
-                  else Candidate3D(tuple(d), tuple(query.target_kappa), NO_CONVERGENCE, (), None, "cubic")
-                  for d, p in zip(query.directions, paths)]
+    unsolved = [Candidate3D(tuple(d), tuple(query.target_kappa), NO_CONVERGENCE, (), None, "cubic")
+                for d in query.directions]
+    candidates = [with_verdict(c, p, "cubic", *next(verdicts)) if p is not None else c for c, p in zip(unsolved, paths)]
     timings["evaluate_cubics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if query.method == "sting":
         problem = BatchProblem3D(start_p, start_R, start_k, goal_p, goal_T, goal_k, query.kappa_max,
                                  query.dkappa_max, field_)
-        _deform(candidates, problem, query, volume, field_)
+        todo = [i for i, c in enumerate(candidates) if worth_deforming(c, query)]
+        deform_in_orders(candidates, todo, {i: candidates[i].path for i in todo}, sorted({4, query.max_order}),
+                         _optimiser_3d(problem), lambda paths: evaluate_batch_3d(paths, volume, field_, query))
     timings["obstacle_optimisation"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -145,44 +143,22 @@ def plan_fan_3d(query: PlanQuery3D, volume: RiskVolume, field_: ClearanceField3D
     return PlanResult(query, candidates, selected, timings)
 
 
-def _candidate(direction, kappa_T, path, stage, violations, metrics) -> Candidate3D:
-    status = violations[0] if violations else FEASIBLE
-    return Candidate3D(tuple(direction), tuple(kappa_T), status, violations, path, stage, **metrics)
+def _optimiser_3d(problem: BatchProblem3D):
+    """planner.fan.deform_in_orders' `optimise` for the rows of a 3-D fan problem
+    (planner.batch_optimize3d.optimize_batch_3d)."""
+    def optimise(chunk, order, init, accept):
+        mine = problem.rows(np.array(chunk))
 
+        def path(k, c1, c2, S):
+            return CurvaturePath3D(mine.start_p[k], mine.start_R[k], c1, c2, S)
 
-def _deform(out: list[Candidate3D], problem: BatchProblem3D, query: PlanQuery3D, volume, field_) -> None:
-    """Order 4, then max_order from the order-4 result, for every candidate worth deforming
-    (in place), DEFORM_CHUNK at a time; a result is kept when it is feasible or fails no more
-    constraints than the candidate did, and becomes the next order's start."""
-    todo = [i for i, c in enumerate(out) if _worth_deforming(c, query)]
-    init = {i: out[i].path for i in todo}
-    for order in sorted({4, query.max_order}):
-        todo = [i for i in todo if out[i].status != FEASIBLE]
-        for k in range(0, len(todo), DEFORM_CHUNK):
-            _deform_chunk(out, problem, todo[k : k + DEFORM_CHUNK], init, order, query, volume, field_)
+        def offer(batch_rows, c1, c2, S):
+            return accept([path(k, *v) for k, *v in zip(batch_rows, c1, c2, S)])
 
+        c1, c2 = pad_coeffs([init[i].coeffs1 for i in chunk], [init[i].coeffs2 for i in chunk])
+        outcome = optimize_batch_3d(mine, c1, c2, np.array([init[i].length for i in chunk]), order, offer)
+        paths = [path(k, outcome.coeffs[k, 0], outcome.coeffs[k, 1], outcome.length[k]) if ok else None
+                 for k, ok in enumerate(outcome.success)]
+        return paths, np.where(outcome.success, outcome.merit, np.inf)
 
-def _deform_chunk(out, problem: BatchProblem3D, todo, init, order, query, volume, field_) -> None:
-    if not todo:
-        return
-    rows = np.array(todo)
-    mine = BatchProblem3D(*(getattr(problem, f)[rows] for f in ("start_p", "start_R", "start_kappa", "goal_p",
-                                                                  "goal_T", "goal_kappa")),
-                          problem.kappa_max, problem.dkappa_max, problem.field, problem.margin_mm)
-
-    def path(k, c1, c2, S):
-        return CurvaturePath3D(mine.start_p[k], mine.start_R[k], c1, c2, S)
-
-    def accept(batch_rows, c1, c2, S):  # the exact check, mid-optimisation
-        paths = [path(k, *v) for k, *v in zip(batch_rows, c1, c2, S)]
-        return np.array([not v for v, _ in evaluate_batch_3d(paths, volume, field_, query)], bool)
-
-    c1, c2 = pad_coeffs([init[i].coeffs1 for i in todo], [init[i].coeffs2 for i in todo])
-    outcome = optimize_batch_3d(mine, c1, c2, np.array([init[i].length for i in todo]), order, accept)
-    kept = np.flatnonzero(outcome.success)
-    paths = [path(k, outcome.coeffs[k, 0], outcome.coeffs[k, 1], outcome.length[k]) for k in kept]
-    for k, p, (violations, metrics) in zip(kept, paths, evaluate_batch_3d(paths, volume, field_, query)):
-        i = todo[k]
-        if not violations or len(violations) <= len(out[i].violations):
-            out[i] = _candidate(out[i].direction, out[i].kappa_T, p, PenetrationCost.name, violations, metrics)
-            init[i] = p
+    return optimise

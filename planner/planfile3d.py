@@ -122,5 +122,11 @@ def read_plan3d(path) -> LoadedPlan3D:
     if len(target) != 3:
         raise InputError(f"{path}: target.p needs 3 numbers")
     plan_path = CurvaturePath3D(p0, R0, c1, c2, length)  # checks p0 and R0 (InputError)
-    return LoadedPlan3D(rec, plan_path, target, *limits,
-                        Path(volume["file"]) if volume.get("file") else None, str(volume.get("sha256")))
+    if any(v <= 0 for v in limits):
+        raise InputError(f"{path}: constraints kappa_max, dkappa_max and clearance_mm must be positive, got {limits}")
+    if not isinstance(volume.get("sha256"), str):
+        raise InputError(f"{path}: volume.sha256 is missing")
+    file = Path(volume["file"]) if volume.get("file") else None
+    if file is not None and not file.is_absolute():
+        file = path.parent / file  # as plan.json's map: relative to the plan's folder
+    return LoadedPlan3D(rec, plan_path, target, *limits, file, volume["sha256"])

@@ -42,7 +42,7 @@ from planner.optimize import polish_batch
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, end_state_and_jacobian, shifted_coeffs
 from planner.evaluation import select
-from planner.fan import PlanQuery, _make_candidate, evaluate_batch, plan_fans
+from planner.fan import PlanQuery, make_candidate, evaluate_batch, plan_fans
 from planner.riskmap import RiskMap
 from planner.spiral import wrap_angle
 
@@ -222,7 +222,7 @@ def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current
                     clearance_mm=clearance, kappa_max=kappa_max)
     field_ = replace(world.field, clearance_mm=clearance)
     thetas = theta_T + np.linspace(-settings.half_width_rad, settings.half_width_rad, settings.headings)
-    fractions = (1.0,) + tuple(settings.partial_fractions)
+    fractions = (1.0,) + tuple(sorted(settings.partial_fractions, reverse=True))  # _reaimed takes the first feasible
     chosen, fraction = _reaimed(query, thetas, current, s0, world.riskmap, field_, fractions)
     stage, why = (None, "") if chosen is None else (chosen.stage, "")
     if chosen is None or fraction < 1.0:
@@ -344,7 +344,7 @@ def _feasible_rows(query, goals, starts, coeffs, lengths, rows, riskmap, field_,
     """{row: candidate} of the paths `rows` (coeffs, lengths from `starts`) that are feasible."""
     paths = [CurvaturePath(tuple(starts[i, :3]), coeffs[i], float(lengths[i])) for i in rows]
     verdicts = evaluate_batch(paths, riskmap, field_, query) if paths else []
-    return {int(i): _make_candidate(float(goals[i, 2]), query.target[2], p, stage, *v)
+    return {int(i): make_candidate(float(goals[i, 2]), query.target[2], p, stage, *v)
             for i, p, v in zip(rows, paths, verdicts) if not v[0]}
 
 

@@ -33,7 +33,10 @@ def test_default3d_is_solved_through_the_obstacle_cost_only_where_its_straight_l
     assert ws.field.distance_at(line).min() < q.clearance_mm  # no straight needle is safe
     assert len(q.directions) >= 100
     rescued = [c for c in result.candidates if c.status == FEASIBLE and c.stage != "cubic"]
-    assert len(rescued) >= 1
+    assert len(rescued) >= 10
+    cubic_only = plan(ws.query(method="cubic"), ws)
+    feasible = sum(c.status == FEASIBLE for c in result.candidates)
+    assert sum(c.status == FEASIBLE for c in cubic_only.candidates) == feasible - len(rescued)
     assert result.selected is not None
 
 

@@ -105,7 +105,8 @@ def sim3d_record(plan_name, run: SimRun3D) -> dict:
         "params": {
             "speed": config.speed, "k_offset": probe.k_offset_per_mm2, "offset_max": probe.offset_max_mm,
             "offset_rate_max": probe.offset_rate_max_mm_s, "kappa_max": probe.kappa_max_per_mm,
-            "gain_uncertainty": probe.gain_uncertainty, "controller": law.name, "period_s": config.period_s,
+            "gain_uncertainty": probe.gain_uncertainty, "controller": law.name, "gains": law.gains(),
+            "period_s": config.period_s,
             "disturbances": asdict(dist), "seed": dist.seed,
             "outside_design_range": outside_design_range(dist.gain_error, math.hypot(*dist.kappa_disturbance), probe),
             "probe": probe.name, "wall_time_s": run.log.wall_s,

@@ -43,12 +43,7 @@ class Workspace:
     def __init__(self, riskmap: RiskMap, probe: ProbeModel, scenario: Scenario | None = None):
         if not isinstance(riskmap, RiskMap) or not isinstance(probe, ProbeModel):
             raise InputError("Workspace needs a RiskMap and a ProbeModel (see load_riskmap, load_probe)")
-        for f in fields(ProbeModel):  # a ProbeModel made by hand has not been through load_probe's checks
-            value = getattr(probe, f.name)
-            if f.name != "name" and (isinstance(value, bool) or not isinstance(value, numbers.Real)
-                                     or not (math.isfinite(value) and value > 0)):
-                raise InputError(f"Workspace's probe {probe.name!r}: {f.name} must be a positive finite number, "
-                                 f"got {value!r}")
+        check_probe(probe, "Workspace")
         if scenario is not None and not isinstance(scenario, Scenario):
             raise InputError(f"Workspace's scenario must be a Scenario (see load_scenario), got {type(scenario).__name__}")
         object.__setattr__(self, "riskmap", riskmap)
@@ -110,10 +105,7 @@ class Workspace:
             raise InputError(f"plan needs a PlanQuery (from Workspace.query), got {type(query).__name__}")
         query = _normalised(query)
         _check_settings(query)
-        _check_limits(query, self.probe)
-        if query.clearance_mm != self.field.clearance_mm:
-            raise InputError(f"the query's clearance {query.clearance_mm:g} mm differs from the workspace's "
-                             f"field ({self.field.clearance_mm:g} mm); build the query with Workspace.query")
+        check_common(query, self.probe, self.field.clearance_mm)
         for name, (x, y), kappa in (("start", query.start[:2], query.start[3]),
                                     ("target", query.target[:2], query.target[2])):
             self._check_point(name, x, y)
@@ -153,9 +145,10 @@ def plan(query: PlanQuery, workspace: Workspace, cost=None) -> PlanResult:
 def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
     """Plan several queries in one workspace (e.g. one per entry point), after validating each;
     results in the order of `queries`. Their candidates are solved, evaluated and deformed
-    together (see planner.fan.plan_fans), which is much faster than one plan() each."""
+    together (see planner.fan.plan_fans), which is much faster than one plan() each. 2-D only."""
     if not isinstance(workspace, Workspace):
-        raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
+        raise InputError(f"plan_many needs a 2-D Workspace, got {type(workspace).__name__} "
+                         "(plan a 3-D query with plan)")
     if isinstance(queries, (PlanQuery, str, bytes, Mapping)) or not hasattr(queries, "__iter__"):
         raise InputError(f"plan_many needs a list of PlanQuery (from Workspace.query), got {type(queries).__name__}")
     checked = [workspace.validate(q) for q in queries]
@@ -168,12 +161,35 @@ def plan_many(queries, workspace: Workspace) -> list[PlanResult]:
     return plan_fans(checked, workspace.riskmap, workspace.field)
 
 
+def check_probe(probe: ProbeModel, who: str) -> None:
+    """InputError unless every number of `probe` is positive and finite (a ProbeModel made by hand
+    has not been through load_probe's checks)."""
+    for f in fields(ProbeModel):
+        value = getattr(probe, f.name)
+        if f.name != "name" and (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                                 or not (math.isfinite(value) and value > 0)):
+            raise InputError(f"{who}'s probe {probe.name!r}: {f.name} must be a positive finite number, got {value!r}")
+
+
+def check_common(q, probe: ProbeModel, field_clearance_mm: float) -> None:
+    """The checks a 2-D and a 3-D query share: max_order's range, eq. 10 weights, the bounds
+    against the probe's, and the clearance of the workspace's field."""
+    if not MAX_ORDERS[0] <= q.max_order <= MAX_ORDERS[1]:
+        raise InputError(f"max_order must be between {MAX_ORDERS[0]} and {MAX_ORDERS[1]}, got {q.max_order}")
+    if any(w < 0 for w in q.weights) or abs(sum(q.weights) - 1) > 1e-9:
+        raise InputError(f"weights must be >= 0 and sum to 1, got {q.weights}")
+    check_limits(q, probe)
+    if q.clearance_mm != field_clearance_mm:
+        raise InputError(f"the query's clearance {q.clearance_mm:g} mm differs from the workspace's "
+                         f"field ({field_clearance_mm:g} mm); build the query from the workspace")
+
+
 def _chord_fan(start, target) -> tuple[float, ...]:
     chord = math.atan2(float(target[1]) - float(start[1]), float(target[0]) - float(start[0]))
     return linspace_thetas(chord - DEFAULT_FAN_HALF_WIDTH, chord + DEFAULT_FAN_HALF_WIDTH, DEFAULT_FAN_COUNT)
 
 
-def _numbers(value, count, what) -> tuple[float, ...]:
+def as_numbers(value, count, what) -> tuple[float, ...]:
     """`value` as a tuple of `count` finite floats (count None: any length), or InputError."""
     try:
         if isinstance(value, (str, bytes, Mapping, Set)):  # characters, keys or an unordered set: no sequence
@@ -198,22 +214,22 @@ def _numbers(value, count, what) -> tuple[float, ...]:
 
 
 def _normalised(q: PlanQuery) -> PlanQuery:
-    kappas = None if q.arrival_kappas is None else _numbers(q.arrival_kappas, None, "arrival_kappas")
-    (kappa_max, dkappa_max, clearance) = _numbers((q.kappa_max, q.dkappa_max, q.clearance_mm), 3,
+    kappas = None if q.arrival_kappas is None else as_numbers(q.arrival_kappas, None, "arrival_kappas")
+    (kappa_max, dkappa_max, clearance) = as_numbers((q.kappa_max, q.dkappa_max, q.clearance_mm), 3,
                                                   "kappa_max, dkappa_max and clearance_mm")
     if isinstance(q.max_order, bool) or not isinstance(q.max_order, numbers.Integral):  # numpy ints too
         raise InputError(f"max_order must be an integer, got {q.max_order!r}")
-    return replace(q, start=_start(q.start), target=_target(q.target), thetas=_numbers(q.thetas, None, "thetas"),
-                   weights=_numbers(q.weights, 3, "weights (alpha, beta, gamma)"), arrival_kappas=kappas,
+    return replace(q, start=_start(q.start), target=_target(q.target), thetas=as_numbers(q.thetas, None, "thetas"),
+                   weights=as_numbers(q.weights, 3, "weights (alpha, beta, gamma)"), arrival_kappas=kappas,
                    kappa_max=kappa_max, dkappa_max=dkappa_max, clearance_mm=clearance, max_order=int(q.max_order))
 
 
 def _start(value) -> tuple[float, ...]:
-    return _numbers(value, 4, "start (x, y, theta, kappa)")
+    return as_numbers(value, 4, "start (x, y, theta, kappa)")
 
 
 def _target(value) -> tuple[float, ...]:
-    return _numbers(value, 3, "target (x, y, kappa)")
+    return as_numbers(value, 3, "target (x, y, kappa)")
 
 
 def _check_settings(q: PlanQuery) -> None:
@@ -221,8 +237,6 @@ def _check_settings(q: PlanQuery) -> None:
         raise InputError(f"unknown method {q.method!r}; choose from {', '.join(METHODS)}")
     if q.optimizer not in OPTIMIZERS:
         raise InputError(f"unknown optimizer {q.optimizer!r}; choose from {', '.join(OPTIMIZERS)}")
-    if not MAX_ORDERS[0] <= q.max_order <= MAX_ORDERS[1]:
-        raise InputError(f"max_order must be between {MAX_ORDERS[0]} and {MAX_ORDERS[1]}, got {q.max_order}")
     if not q.thetas:
         raise InputError("the heading range is empty")
     if any(b < a for a, b in zip(q.thetas, q.thetas[1:])):
@@ -237,11 +251,9 @@ def _check_settings(q: PlanQuery) -> None:
     count = len(q.thetas) * len(q.arrival_kappas or (0,))
     if count > MAX_CANDIDATES:
         raise InputError(f"the fan has {count} candidates; the limit is {MAX_CANDIDATES}")
-    if any(w < 0 for w in q.weights) or abs(sum(q.weights) - 1) > 1e-9:
-        raise InputError(f"weights must be >= 0 and sum to 1, got {q.weights}")
 
 
-def _check_limits(q: PlanQuery, probe: ProbeModel) -> None:
+def check_limits(q: PlanQuery, probe: ProbeModel) -> None:
     """The bounds must be positive and within the probe's: a looser bound would mark paths the
     probe cannot follow as feasible."""
     if q.kappa_max <= 0 or q.dkappa_max <= 0:

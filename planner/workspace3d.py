@@ -23,7 +23,7 @@ from planner.path3d import check_frame, frame_from_tangent
 from planner.probe import ProbeModel, load_probe
 from planner.scenario3d import Scenario3D, load_scenario_3d
 from planner.volume import RiskVolume, load_risk_volume
-from planner.workspace import MAX_ORDERS, _check_limits, _numbers
+from planner.workspace import as_numbers, check_common, check_probe
 
 MAX_DIRECTIONS = 2000  # arrival directions in one 3-D fan: each costs a 3-D integration per iteration
 MAX_CONE_DEG = 90.0
@@ -44,6 +44,10 @@ class Workspace3D:
     def __init__(self, volume: RiskVolume, probe: ProbeModel, scenario: Scenario3D | None = None):
         if not isinstance(volume, RiskVolume) or not isinstance(probe, ProbeModel):
             raise InputError("Workspace3D needs a RiskVolume and a ProbeModel (see load_risk_volume, load_probe)")
+        check_probe(probe, "Workspace3D")
+        if scenario is not None and not isinstance(scenario, Scenario3D):
+            raise InputError(f"Workspace3D's scenario must be a Scenario3D (see load_scenario_3d), got "
+                             f"{type(scenario).__name__}")
         object.__setattr__(self, "volume", volume)
         object.__setattr__(self, "probe", probe)
         object.__setattr__(self, "field", build_clearance_field_3d(volume, probe.clearance_mm))
@@ -89,12 +93,12 @@ class Workspace3D:
         sc = self.scenario
         if sc is None and not {"start_p", "target_p"} <= set(changes):
             raise InputError("a 3-D workspace without a scenario needs start_p, start_direction and target_p")
-        start_p = _numbers(changes.pop("start_p", sc.start_p if sc else None), 3, "start point (x, y, z)")
-        target_p = _numbers(changes.pop("target_p", sc.target_p if sc else None), 3, "target point (x, y, z)")
+        start_p = as_numbers(changes.pop("start_p", sc.start_p if sc else None), 3, "start point (x, y, z)")
+        target_p = as_numbers(changes.pop("target_p", sc.target_p if sc else None), 3, "target point (x, y, z)")
         direction = changes.pop("start_direction", sc.start_direction if sc else None)
         if direction is None and "start_R" not in changes:
             raise InputError("a 3-D query needs the insertion direction (start_direction) or a start frame start_R")
-        cone = _numbers((changes.pop("cone_deg", sc.cone_deg if sc else DEFAULT_CONE_DEG),), 1, "cone half-angle [deg]")[0]
+        cone = as_numbers((changes.pop("cone_deg", sc.cone_deg if sc else DEFAULT_CONE_DEG),), 1, "cone half-angle [deg]")[0]
         count = changes.pop("count", sc.count if sc else DEFAULT_COUNT)
         start_R = changes.pop("start_R", None)
         if start_R is None:
@@ -119,14 +123,7 @@ class Workspace3D:
         q = _normalised(query)
         if q.method not in METHODS_3D:
             raise InputError(f"unknown 3-D method {q.method!r}; choose from {', '.join(METHODS_3D)}")
-        if not MAX_ORDERS[0] <= q.max_order <= MAX_ORDERS[1]:
-            raise InputError(f"max_order must be between {MAX_ORDERS[0]} and {MAX_ORDERS[1]}, got {q.max_order}")
-        if any(w < 0 for w in q.weights) or abs(sum(q.weights) - 1) > 1e-9:
-            raise InputError(f"weights must be >= 0 and sum to 1, got {q.weights}")
-        _check_limits(q, self.probe)
-        if q.clearance_mm != self.field.clearance_mm:
-            raise InputError(f"the query's clearance {q.clearance_mm:g} mm differs from the workspace's "
-                             f"field ({self.field.clearance_mm:g} mm); build the query with Workspace3D.query")
+        check_common(q, self.probe, self.field.clearance_mm)
         if q.start_p == q.target_p:
             raise InputError(f"start and target are the same point {q.start_p} mm")
         for name, p, kappa in (("start", q.start_p, q.start_kappa), ("target", q.target_p, q.target_kappa)):
@@ -154,7 +151,7 @@ def _mm(p) -> str:
 
 
 def _unit(v, what: str) -> np.ndarray:
-    v = np.array(_numbers(v, 3, what))
+    v = np.array(as_numbers(v, 3, what))
     norm = float(np.linalg.norm(v))
     if not norm > 1e-9 * max(1.0, float(np.abs(v).max())) or not math.isfinite(norm):
         raise InputError(f"{what} {_mm(v)} has no direction (zero length)")
@@ -174,7 +171,7 @@ def _cone(start_p, target_p, cone_deg: float, count) -> tuple:
 
 
 def _normalised(q: PlanQuery3D) -> PlanQuery3D:
-    kappa_max, dkappa_max, clearance = _numbers((q.kappa_max, q.dkappa_max, q.clearance_mm), 3,
+    kappa_max, dkappa_max, clearance = as_numbers((q.kappa_max, q.dkappa_max, q.clearance_mm), 3,
                                                 "kappa_max, dkappa_max and clearance_mm")
     if isinstance(q.max_order, bool) or not isinstance(q.max_order, numbers.Integral):
         raise InputError(f"max_order must be an integer, got {q.max_order!r}")
@@ -187,13 +184,13 @@ def _normalised(q: PlanQuery3D) -> PlanQuery3D:
     if len(directions) > MAX_DIRECTIONS:
         raise InputError(f"the fan has {len(directions)} directions; the limit is {MAX_DIRECTIONS}")
     try:
-        rows = [_numbers(r, 3, "start frame row") for r in q.start_R]
+        rows = [as_numbers(r, 3, "start frame row") for r in q.start_R]
     except TypeError:
         raise InputError("start_R must be a 3x3 matrix") from None
     R = check_frame(np.array(rows, float) if len(rows) == 3 else np.zeros((len(rows), 3)))
-    return replace(q, start_p=_numbers(q.start_p, 3, "start point"), start_R=tuple(map(tuple, R)),
-                   start_kappa=_numbers(q.start_kappa, 2, "start curvature (kappa1, kappa2)"),
-                   target_p=_numbers(q.target_p, 3, "target point"),
-                   target_kappa=_numbers(q.target_kappa, 2, "target curvature (kappa1, kappa2)"),
-                   directions=tuple(map(tuple, directions)), weights=_numbers(q.weights, 3, "weights (alpha, beta, gamma)"),
+    return replace(q, start_p=as_numbers(q.start_p, 3, "start point"), start_R=tuple(map(tuple, R)),
+                   start_kappa=as_numbers(q.start_kappa, 2, "start curvature (kappa1, kappa2)"),
+                   target_p=as_numbers(q.target_p, 3, "target point"),
+                   target_kappa=as_numbers(q.target_kappa, 2, "target curvature (kappa1, kappa2)"),
+                   directions=tuple(map(tuple, directions)), weights=as_numbers(q.weights, 3, "weights (alpha, beta, gamma)"),
                    kappa_max=kappa_max, dkappa_max=dkappa_max, clearance_mm=clearance, max_order=int(q.max_order))

@@ -27,7 +27,7 @@ UNITS = {"length": "mm", "angle": "rad", "curvature": "1/mm", "curvature_rate": 
          "coeffs": "coeffs[i] in 1/mm^(i+1), s in mm"}
 
 
-def _num(v):
+def number_or_null(v):
     return None if v is None or not math.isfinite(v) else float(v)
 
 
@@ -45,10 +45,10 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
         candidates.append({
             "theta_T": c.theta_T, "kappa_T": c.kappa_T, "order": c.order,
             "coeffs": None if c.path is None else [float(v) for v in c.path.coeffs],
-            "length": _num(c.length), "status": c.status, "violations": list(c.violations),
-            "stage": c.stage, "min_clearance_mm": _num(c.min_clearance_mm), "risk": _num(c.risk),
-            "max_abs_kappa": _num(c.max_abs_kappa), "max_abs_dkappa": _num(c.max_abs_dkappa),
-            "cost": _num(c.cost),
+            "length": number_or_null(c.length), "status": c.status, "violations": list(c.violations),
+            "stage": c.stage, "min_clearance_mm": number_or_null(c.min_clearance_mm), "risk": number_or_null(c.risk),
+            "max_abs_kappa": number_or_null(c.max_abs_kappa), "max_abs_dkappa": number_or_null(c.max_abs_dkappa),
+            "cost": number_or_null(c.cost),
         })
     chosen = result.selected_candidate
     path = None
@@ -79,7 +79,7 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
     }
     if entry_search is not None:
         record["entries"] = [{"x": e.x, "y": e.y, "theta": e.theta, "feasible": e.feasible,
-                              "best_cost": _num(e.best_cost), "reason": e.reason or None}
+                              "best_cost": number_or_null(e.best_cost), "reason": e.reason or None}
                              for e in entry_search.entries]
         record["selected_entry"] = entry_search.selected
         record["timings_s"] = dict(entry_search.timings_s)

@@ -23,7 +23,7 @@ from planner.fan import PlanResult
 from planner.io import finite_float, read_json
 from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM
 from planner.path3d import CurvaturePath3D
-from planner.planfile import PATH_SPACING_MM, _num
+from planner.planfile import PATH_SPACING_MM, number_or_null
 from planner.probe import ProbeModel
 from planner.volume import RiskVolume
 
@@ -44,9 +44,9 @@ def plan3d_record(result: PlanResult, volume: RiskVolume, probe: ProbeModel, sce
         "direction": list(c.direction), "order": c.order,
         "coeffs1": None if c.path is None else _floats(c.path.coeffs1),
         "coeffs2": None if c.path is None else _floats(c.path.coeffs2),
-        "length": _num(c.length), "status": c.status, "violations": list(c.violations), "stage": c.stage,
-        "min_clearance_mm": _num(c.min_clearance_mm), "risk": _num(c.risk),
-        "max_abs_kappa": _num(c.max_abs_kappa), "max_abs_dkappa": _num(c.max_abs_dkappa), "cost": _num(c.cost),
+        "length": number_or_null(c.length), "status": c.status, "violations": list(c.violations), "stage": c.stage,
+        "min_clearance_mm": number_or_null(c.min_clearance_mm), "risk": number_or_null(c.risk),
+        "max_abs_kappa": number_or_null(c.max_abs_kappa), "max_abs_dkappa": number_or_null(c.max_abs_dkappa), "cost": number_or_null(c.cost),
     } for c in result.candidates]
     chosen = result.selected_candidate
     path = None

@@ -60,7 +60,7 @@ class Scenario:
     montecarlo: dict = field(default_factory=dict)
 
 
-def _typed(value, kind, where):
+def typed_value(value, kind, where):
     if kind is float:
         return finite_float(value, where)
     if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
@@ -70,7 +70,7 @@ def _typed(value, kind, where):
     return value
 
 
-def _section(data, name, src, sections=None, optional=None):
+def read_section(data, name, src, sections=None, optional=None):
     """Table `name` of a scenario, type-checked against `sections` (default: the 2-D scenario's),
     every key required unless listed in `optional` (weights are all optional)."""
     sections, optional = sections or _SECTIONS, _OPTIONAL if optional is None else optional
@@ -85,7 +85,7 @@ def _section(data, name, src, sections=None, optional=None):
             if (name, key) not in optional and name != "weights":
                 raise InputError(f"{src}: [{name}] is missing '{key}'")
             continue
-        out[key] = _typed(table[key], kind, f"{src}: {name}.{key}")
+        out[key] = typed_value(table[key], kind, f"{src}: {name}.{key}")
     return out
 
 
@@ -118,7 +118,7 @@ def read_scenario_table(path: Path, schema: str, top: dict, required) -> dict:
         raise InputError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(top)}")
     for key, kind in top.items():
         if key in data:
-            _typed(data[key], kind, f"{path}: {key}")
+            typed_value(data[key], kind, f"{path}: {key}")
     for key in required:
         if key not in data:
             raise InputError(f"{path}: missing '{key}'")
@@ -129,11 +129,11 @@ def load_scenario(path) -> Scenario:
     """Read and type-check a scenario TOML file (the query's semantic checks happen in planner.workspace)."""
     path = Path(path)
     data = read_scenario_table(path, SCHEMA, _TOP, _REQUIRED)
-    start, target, fan = (_section(data, k, path) for k in ("start", "target", "fan"))
-    weights, solver = _section(data, "weights", path), _section(data, "solver", path)
+    start, target, fan = (read_section(data, k, path) for k in ("start", "target", "fan"))
+    weights, solver = read_section(data, "weights", path), read_section(data, "solver", path)
     kappas = fan.get("arrival_kappas")
     if kappas is not None:
-        kappas = tuple(_typed(k, float, f"{path}: fan.arrival_kappas") for k in kappas)
+        kappas = tuple(typed_value(k, float, f"{path}: fan.arrival_kappas") for k in kappas)
         if not kappas:
             raise InputError(f"{path}: fan.arrival_kappas is empty")
     w = (weights.get("alpha", 1 / 3), weights.get("beta", 1 / 3), weights.get("gamma", 1 / 3))

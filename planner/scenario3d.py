@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import InputError
-from planner.scenario import _section, _typed, read_scenario_table
+from planner.scenario import read_scenario_table, read_section, typed_value
 
 SCHEMA = "sting-scenario3d/1"
 _TOP = {"schema": str, "name": str, "description": str, "volume": str, "probe": str,
@@ -64,14 +64,14 @@ def _vector(table, key, n, where, default=None):
     value = table[key]
     if len(value) != n:
         raise InputError(f"{where}.{key} needs {n} numbers, got {len(value)}")
-    return tuple(_typed(v, float, f"{where}.{key}") for v in value)
+    return tuple(typed_value(v, float, f"{where}.{key}") for v in value)
 
 
 def load_scenario_3d(path) -> Scenario3D:
     """Read and type-check a 3-D scenario TOML file."""
     path = Path(path)
     data = read_scenario_table(path, SCHEMA, _TOP, _REQUIRED)
-    start, target, cone, weights, solver = (_section(data, k, path, _SECTIONS, _OPTIONAL)
+    start, target, cone, weights, solver = (read_section(data, k, path, _SECTIONS, _OPTIONAL)
                                             for k in ("start", "target", "cone", "weights", "solver"))
     return Scenario3D(
         name=data.get("name", path.stem), path=path, volume_path=(path.parent / data["volume"]).resolve(),

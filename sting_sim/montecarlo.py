@@ -467,28 +467,20 @@ def _draw_row_3d(task: Task3D) -> dict:
 
 
 def _run_task_3d(task: Task3D) -> dict:
-    from controllers.reference3d import PathReference3D
     from planner.path3d import CurvaturePath3D
-    from planner.planfile import PATH_SPACING_MM
     from sting_sim.diagram import Disturbances3D
     from sting_sim.run import RunConfig
-    from sting_sim.run3d import simulate3d
-    from sting_sim.scoring import outside_design_range, score3d
+    from sting_sim.run3d import follow_path3d
+    from sting_sim.scoring import outside_design_range
 
     ws, query = _workspace3d(task.scenario_path)
     d, sp, probe = task.draw, task.spreads, ws.probe
     path = CurvaturePath3D(task.plan_p0, task.plan_R0, task.plan_coeffs1, task.plan_coeffs2, task.plan_length)
-    smp = path.sample(PATH_SPACING_MM)
-    reference = PathReference3D(smp.s, smp.p, smp.R, smp.kappa1, smp.kappa2)
     dist = Disturbances3D(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance, noise_mm=sp.noise_mm,
                           noise_deg=sp.noise_deg, delay_s=sp.delay_s, initial_error=d.registration, seed=d.noise_seed)
-    speed = task.speed or probe.speed_mm_s
-    grid = ws.volume.grid
-    corners = grid.voxel_to_world(np.array([[0.0, 0.0, 0.0], np.array(grid.shape) - 1.0]))
-    log = simulate3d(reference, probe, RunConfig(controller=task.controller, omega=task.omega, speed=speed), dist,
-                     (corners.min(axis=0), corners.max(axis=0)))
+    config = RunConfig(controller=task.controller, omega=task.omega, speed=task.speed or probe.speed_mm_s)
     target = np.asarray(query.target_p) + d.target_shift
-    metrics = score3d(log, reference, probe, target, smp.T[-1], speed, ws.field)
+    _, log, metrics = follow_path3d(path, ws.volume, ws.field, probe, config, dist, target)
     row = {**_draw_row_3d(task),
            "outside_design_range": outside_design_range(d.gain_error, math.hypot(*d.kappa_disturbance), probe)}
     return {**row, **metrics, "wall_s": log.wall_s}

@@ -18,6 +18,7 @@ from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances3D, build_closed_loop_3d
 from sting_sim.plant3d import TipParams3D
 from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size
+from sting_sim.scoring import score3d
 
 
 @dataclass(frozen=True)
@@ -119,3 +120,19 @@ def _collect(loop, root, reason: str, wall: float) -> SimLog3D:
                     offset1=data[7].copy(), offset2=data[8].copy(), offset_rate1=rates[0].copy(),
                     offset_rate2=rates[1].copy(), kappa1=kappa[0].copy(), kappa2=kappa[1].copy(),
                     measured=measured, reason=reason, wall_s=wall)
+
+
+def follow_path3d(path, volume, field_, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, target_p):
+    """Follow a planner.path3d.CurvaturePath3D (sampled every 0.5 mm as the reference) inside the
+    box of `volume`'s voxel centres and score the run against the target point target_p (3,)
+    [mm] and the path's arrival tangent, with the clearance of `field_` (a ClearanceField3D).
+    Returns (reference, log, metrics). World frame of the volume (RAS mm)."""
+    from planner.planfile import PATH_SPACING_MM
+
+    smp = path.sample(PATH_SPACING_MM)
+    reference = PathReference3D(smp.s, smp.p, smp.R, smp.kappa1, smp.kappa2)
+    grid = volume.grid
+    corners = grid.voxel_to_world(np.array([[0.0, 0.0, 0.0], np.array(grid.shape) - 1.0]))
+    log = simulate3d(reference, probe, config, dist, (corners.min(axis=0), corners.max(axis=0)))
+    speed = config.speed or probe.speed_mm_s
+    return reference, log, score3d(log, reference, probe, target_p, smp.T[-1], speed, field_)

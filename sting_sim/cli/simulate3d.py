@@ -14,7 +14,6 @@ from planner.bundled import DEFAULT_PROBE
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.limits import MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
-from planner.planfile import PATH_SPACING_MM
 from planner.planfile3d import LoadedPlan3D, read_plan3d
 from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
@@ -22,8 +21,8 @@ from sting_sim.cli.args import parse_floats
 from sting_sim.cli.simulate import NOT_PASSED_EXIT, check_disturbances, print_metrics, run_config_from_args
 from sting_sim.diagram import Disturbances3D
 from sting_sim.run import RunConfig
-from sting_sim.run3d import SimLog3D, simulate3d
-from sting_sim.scoring import outside_design_range, score3d
+from sting_sim.run3d import SimLog3D, follow_path3d
+from sting_sim.scoring import outside_design_range
 from sting_sim.signals import sigint_deferred
 
 SCHEMA = "sting-sim3d/1"
@@ -81,16 +80,10 @@ def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbanc
 
     plan, volume = load_plan_and_volume(plan_path)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
-    smp = plan.path.sample(PATH_SPACING_MM)
-    reference = PathReference3D(smp.s, smp.p, smp.R, smp.kappa1, smp.kappa2)
-    grid = volume.grid
-    corners = grid.voxel_to_world(np.array([[0.0, 0.0, 0.0], np.array(grid.shape) - 1.0]))
-    bounds = (corners.min(axis=0), corners.max(axis=0))
     with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
-        log = simulate3d(reference, probe, config, dist, bounds)
+        reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p)
     if stop.is_set():
         raise KeyboardInterrupt
-    metrics = score3d(log, reference, probe, plan.target_p, smp.T[-1], config.speed, field_)
     return SimRun3D(plan, volume, reference, log, metrics, probe, config, dist)
 
 

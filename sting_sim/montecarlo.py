@@ -438,7 +438,7 @@ class Task3D:
     plan_length: float
     omega: float | None = None
     speed: float | None = None
-    replan_every_mm: float = 0.0
+    replan_every_mm: float = 0.0  # always: the study code reads these of every task
     oracle_preop: bool = False
 
     @property
@@ -458,8 +458,8 @@ def _workspace3d(scenario_path: str):
 def _draw_row_3d(task: Task3D) -> dict:
     d = task.draw
     names = ("dx_mm", "dy_mm", "dz_mm", "rx_rad", "ry_rad", "rz_rad")
-    return {"run": task.run, "controller": task.controller, "arm": task.arm, "replan_every_mm": 0.0,
-            "oracle_preop": False, "gain_error": d.gain_error, "kappa_disturbance1": d.kappa_disturbance[0],
+    return {"run": task.run, "controller": task.controller, "arm": task.arm, "replan_every_mm": task.replan_every_mm,
+            "oracle_preop": task.oracle_preop, "gain_error": d.gain_error, "kappa_disturbance1": d.kappa_disturbance[0],
             "kappa_disturbance2": d.kappa_disturbance[1],
             **{f"registration_{n}": v for n, v in zip(names, d.registration)},
             **{f"target_shift_d{a}_mm": v for a, v in zip("xyz", d.target_shift)},
@@ -486,13 +486,12 @@ def _run_task_3d(task: Task3D) -> dict:
     return {**row, **metrics, "wall_s": log.wall_s}
 
 
-def make_tasks_3d(scenario_path, spreads: Spreads, chosen, runs: int, seed: int, controllers, omega=None,
-                  speed=None) -> list[Task3D]:
+def make_tasks_3d(scenario_path, spreads: Spreads, chosen, runs: int, seed: int, controllers) -> list[Task3D]:
     """One 3-D task per run and controller, every controller on the same draws; `chosen` is the
     selected planner.fan3d.Candidate3D."""
     draws = [draw3d(spreads, seed, i) for i in range(runs)]
     p = chosen.path
     return [Task3D(i, c, draws[i], spreads, str(scenario_path), tuple(map(float, p.p0)),
                    tuple(tuple(map(float, row)) for row in p.R0), tuple(map(float, p.coeffs1)),
-                   tuple(map(float, p.coeffs2)), float(p.length), omega, speed)
+                   tuple(map(float, p.coeffs2)), float(p.length))
             for c in controllers for i in range(runs)]

@@ -82,9 +82,12 @@ class Feedforward3D:
     name: str = "feedforward"
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        """The commanded body-frame curvature vector (kappa1, kappa2) [1/mm] for the RMF errors `err`
+        after ds [mm] of progress."""
         return err.kappa_ref.copy()
 
     def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        """The path's curvature rate, as a body-frame (dkappa1, dkappa2)/ds [1/mm^2] feedforward."""
         return err.dkappa_ref
 
     def gains(self) -> dict:
@@ -105,6 +108,7 @@ class _PlaneGains:
         return self.gains()
 
     def feedforward_rate(self, err: RMFError) -> np.ndarray:
+        """The path's curvature rate, as a body-frame (dkappa1, dkappa2)/ds [1/mm^2] feedforward."""
         return _roll_block_inverse(err.Q) @ err.dkappa_ref
 
 
@@ -117,6 +121,8 @@ class FrenetPI3D(_PlaneGains):
     planar: ClassVar[type] = FrenetPI
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        """The commanded body-frame curvature vector (kappa1, kappa2) [1/mm] for the RMF errors `err`
+        after ds [mm] of progress."""
         g = self._gains
         kappa_path = err.kappa_ref - g["k_theta"] * err.angular - g["k_y"] * err.e - g["k_i"] * state.integral
         kappa = _roll_block_inverse(err.Q) @ kappa_path
@@ -134,6 +140,8 @@ class ChainedForm3D(_PlaneGains):
     planar: ClassVar[type] = ChainedForm
 
     def curvature(self, err: RMFError, state: LawState3D, ds: float, act: ActuatorModel) -> np.ndarray:
+        """The commanded body-frame curvature vector (kappa1, kappa2) [1/mm] for the RMF errors `err`
+        after ds [mm] of progress."""
         g = self._gains
         kappa = self.exact(err, state.integral, g)
         if kappa is None:  # outside the chained form's domain: its linearisation

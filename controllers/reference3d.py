@@ -64,6 +64,7 @@ class PathReference3D:
         return self.p[0].copy(), self.R[0].copy()
 
     def nearest_sample(self, x: np.ndarray, s_hint: float) -> int:
+        """Index of the sample nearest the world point x (3,) [mm] within WINDOW_MM of arc length s_hint [mm]."""
         lo = np.searchsorted(self.s, s_hint - WINDOW_MM)
         hi = np.searchsorted(self.s, s_hint + WINDOW_MM) + 1
         d2 = ((self.p[lo:hi] - x) ** 2).sum(axis=1)

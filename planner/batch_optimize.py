@@ -59,6 +59,9 @@ class BatchProblem:
 
 @dataclass(frozen=True)
 class BatchOutcome:
+    """What a batched deformation returns per row (2-D: coeffs (B, n+1) of kappa [1/mm^(i+1)];
+    3-D, planner.batch_optimize3d: coeffs (B, 2, n+1) of kappa1 and kappa2)."""
+
     success: np.ndarray  # (B,) bool: the end point polished (the caller checks the rest exactly)
     done: np.ndarray  # (B,) bool: the residuals met their tolerances before polishing
     coeffs: np.ndarray  # (B, n+1)

@@ -80,6 +80,10 @@ class Candidate:
 
 @dataclass(frozen=True)
 class PlanResult:
+    """A planned fan: the query (PlanQuery, or planner.fan3d.PlanQuery3D), every candidate
+    (Candidate, or Candidate3D) with its verdict and eq. 10 cost, the selected index (None when
+    none is feasible) and the stage timings [s]."""
+
     query: PlanQuery
     candidates: list[Candidate]
     selected: int | None

@@ -30,7 +30,7 @@ from planner.spiral import (COINCIDENT, CONVERGED, DIVERGED, MAX_ITER, MAX_ITERA
 REVERSED = 6
 MESSAGES = {**spiral.MESSAGES, REVERSED: "converged to the reversed arrival tangent (T(S) . goal_T < 0)"}
 CHUNK_ROWS = 128  # a chunk's Jacobian integrals take ~8 MB at 150 mm
-LINE_SEARCH_HALVINGS = 30
+LINE_SEARCH_HALVINGS = 10  # a row needing a step below 2^-10 has stalled: more halvings only crawl, at full cost
 ARMIJO = 2e-4
 _TOL = np.array([TOL_MM] * 3 + [TOL_RAD] * 2 + [TOL_KAPPA] * 2)
 _ROW_POWERS = np.array([-1.0] * 3 + [0.0] * 2 + [1.0] * 2)  # residual rows times L^power

@@ -160,3 +160,12 @@ def test_the_plan3d_command_writes_its_three_files_and_exits_by_outcome(tmp_path
     assert "too close to Avoid" in err and err.count("\n") == 1
     assert main(ad_hoc + ["--target", "28,-8,2", "--kappa-max", "0.001"]) == 3  # nothing that tight is feasible
     assert json.loads((tmp_path / "bad" / "plan3d.json").read_text())["selected"] is None
+
+
+def test_an_insertion_direction_pointing_away_from_the_target_fails_quickly(ws):
+    """Pointing out of the brain, no cubic converges; the Newton rows that only crawl (steps
+    below 2^-10) must be dropped rather than integrated for ~140 s."""
+    away = -np.array(ws.query().start_R)[0]
+    result = plan(ws.query(start_direction=tuple(away), method="cubic"), ws)
+    assert result.selected is None
+    assert result.timings_s["cubic_fan"] < 20.0

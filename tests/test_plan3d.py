@@ -165,7 +165,29 @@ def test_the_plan3d_command_writes_its_three_files_and_exits_by_outcome(tmp_path
 def test_an_insertion_direction_pointing_away_from_the_target_fails_quickly(ws):
     """Pointing out of the brain, no cubic converges; the Newton rows that only crawl (steps
     below 2^-10) must be dropped rather than integrated for ~140 s."""
-    away = -np.array(ws.query().start_R)[0]
+    away = -np.array(ws.query().start_R)[:, 0]
     result = plan(ws.query(start_direction=tuple(away), method="cubic"), ws)
     assert result.selected is None
     assert result.timings_s["cubic_fan"] < 20.0
+
+
+@pytest.mark.parametrize("option", ["--target", "--start-kappa", "--target-kappa", "--cone", "--count",
+                                    "--kappa-max", "--weights"])
+def test_an_empty_plan3d_option_is_refused_not_silently_ignored(tmp_path, capsys, option):
+    from sting_sim.cli import main
+
+    assert main(["plan3d", "--scenario", "default3d", f"{option}=", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sting-sim: error:") and option in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_far_off_target_is_named_outside_the_volume_and_a_huge_direction_is_still_a_direction(ws):
+    with pytest.raises(InputError, match="target .* is outside the volume"):
+        ws.query(target_p=(1e308, 0.0, 0.0))
+    with pytest.raises(InputError, match="start .* is outside the volume"):
+        ws.query(start_p=(-1e308, 0.0, 0.0))
+    unit = np.array(ws.query().start_R)
+    for scale in (1e307, 1e-300):
+        scaled = ws.query(start_direction=tuple(scale * unit[:, 0]))
+        assert np.allclose(np.array(scaled.start_R), unit, atol=1e-12)

@@ -22,25 +22,26 @@ DRAW_SPACING_MM = 1.0  # candidates drawn as polylines of 1 mm segments
 
 
 def prepare(args):
-    """The workspace and the validated query of the command line."""
+    """The workspace and the validated query of the command line (its numbers are parsed first,
+    so that a typo is reported before the volume is loaded)."""
+    if not (args.scenario or (args.volume and args.start and args.target)):
+        raise InputError("plan3d needs --scenario FILE, or --volume, --start and --target")
+    start = parse_floats(args.start, 6, "--start (X,Y,Z,DX,DY,DZ)") if args.start is not None else None
+    changes = dict(
+        start_p=start[:3] if start else None, start_direction=start[3:] if start else None,
+        target_p=parse_floats(args.target, 3, "--target") if args.target is not None else None,
+        start_kappa=parse_floats(args.start_kappa, 2, "--start-kappa") if args.start_kappa is not None else None,
+        target_kappa=parse_floats(args.target_kappa, 2, "--target-kappa") if args.target_kappa is not None else None,
+        cone_deg=parse_floats(args.cone, 1, "--cone")[0] if args.cone is not None else None,
+        count=_count(args.count) if args.count is not None else None,
+        kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max is not None else None,
+        weights=parse_floats(args.weights, 3, "--weights") if args.weights is not None else None,
+        method=args.method)
     if args.scenario:
         ws = Workspace3D.from_scenario(args.scenario, volume_path=args.volume, probe_path=args.probe)
-    elif args.volume and args.start and args.target:
-        ws = Workspace3D.from_files(args.volume, args.probe)
     else:
-        raise InputError("plan3d needs --scenario FILE, or --volume, --start and --target")
-    start = parse_floats(args.start, 6, "--start (X,Y,Z,DX,DY,DZ)") if args.start else None
-    query = ws.query(
-        start_p=start[:3] if start else None, start_direction=start[3:] if start else None,
-        target_p=parse_floats(args.target, 3, "--target") if args.target else None,
-        start_kappa=parse_floats(args.start_kappa, 2, "--start-kappa") if args.start_kappa else None,
-        target_kappa=parse_floats(args.target_kappa, 2, "--target-kappa") if args.target_kappa else None,
-        cone_deg=parse_floats(args.cone, 1, "--cone")[0] if args.cone else None,
-        count=_count(args.count) if args.count else None,
-        kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max else None,
-        weights=parse_floats(args.weights, 3, "--weights") if args.weights else None,
-        method=args.method)
-    return ws, query
+        ws = Workspace3D.from_files(args.volume, args.probe)
+    return ws, ws.query(**changes)
 
 
 def _count(text: str) -> int:

@@ -38,11 +38,11 @@ CONVENTIONS = {
 def disturbances3d_from_args(args) -> Disturbances3D:
     """Validated 3-D disturbances: the 2-D checks (the additive curvature by its magnitude) and a
     registration error within the tracker-noise limits."""
-    kappa_d = parse_floats(args.kappa_disturbance, 2, "--kappa-disturbance") if args.kappa_disturbance else (0.0, 0.0)
+    kappa_d = parse_floats(args.kappa_disturbance, 2, "--kappa-disturbance") if args.kappa_disturbance is not None else (0.0, 0.0)
     values = {"gain_error": args.gain_error, "kappa_disturbance": math.hypot(*kappa_d),
               "noise_mm": args.noise_mm, "noise_deg": args.noise_deg, "delay_s": args.delay}
     check_disturbances(values, args.seed)
-    registration = parse_floats(args.registration, 6, "--registration") if args.registration else (0.0,) * 6
+    registration = parse_floats(args.registration, 6, "--registration") if args.registration is not None else (0.0,) * 6
     check_at_most("--registration position", float(np.linalg.norm(registration[:3])), MAX_NOISE_MM, "mm")
     check_at_most("--registration rotation", math.degrees(float(np.linalg.norm(registration[3:]))), MAX_NOISE_DEG, "deg")
     return Disturbances3D(gain_error=args.gain_error, kappa_disturbance=kappa_d, noise_mm=args.noise_mm,

@@ -100,6 +100,8 @@ class Workspace3D:
         if start_R is None:
             start_R = frame_from_tangent(_unit(direction, "start direction"))
         if "directions" not in changes:
+            for name, p in (("start", start_p), ("target", target_p)):
+                self._check_point(name, p)  # before the cone: a far-off point would overflow its chord
             changes["directions"] = _cone(start_p, target_p, cone, count)
         base = PlanQuery3D(
             start_p=start_p, start_R=tuple(map(tuple, np.asarray(start_R, float))),
@@ -155,10 +157,11 @@ def _mm(p) -> str:
 
 def _unit(v, what: str) -> np.ndarray:
     v = np.array(_numbers(v, 3, what))
-    norm = float(np.linalg.norm(v))
-    if not norm > 1e-9 * max(1.0, float(np.abs(v).max())) or not math.isfinite(norm):
+    scale = float(np.abs(v).max())
+    if not 0 < scale < math.inf:
         raise InputError(f"{what} {_mm(v)} has no direction (zero length)")
-    return v / norm
+    v = v / scale  # so that |v| neither overflows (1e308) nor underflows (1e-300)
+    return v / np.linalg.norm(v)
 
 
 def _cone(start_p, target_p, cone_deg: float, count) -> tuple:

@@ -117,6 +117,8 @@ def read_plan3d(path) -> LoadedPlan3D:
         cons = rec["constraints"]
         limits = [finite_float(cons[k], f"{path}: constraints.{k}") for k in ("kappa_max", "dkappa_max", "clearance_mm")]
         volume = rec["volume"]
+        if not (limits[0] > 0 and limits[1] > 0 and limits[2] >= 0):
+            raise InputError(f"{path}: constraints kappa_max, dkappa_max must be > 0 and clearance_mm >= 0, got {limits}")
     except (KeyError, TypeError, IndexError, AttributeError) as exc:
         raise InputError(f"{path}: malformed 3-D plan ({type(exc).__name__}: {exc})") from None
     if len(target) != 3:

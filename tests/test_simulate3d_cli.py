@@ -69,3 +69,34 @@ def test_montecarlo_accepts_a_3d_scenario_with_paired_draws_and_no_bound_violati
     summary = json.loads((out / "summary.json").read_text())
     assert summary["per_controller"]["chained"]["runs"] == 3
     assert main(["montecarlo", "--scenario", "default3d", "--runs", "2", "--oracle-preop", "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("option, message", [
+    (["--delay", "nan"], "--delay must be finite"),
+    (["--registration", "0,0,0,0,0,1e308"], "rotation 1e+308 rad is beyond"),
+    (["--kappa-disturbance="], "2 comma-separated"),
+])
+def test_simulate3d_names_the_option_and_its_value_in_one_line(demo, tmp_path, capsys, option, message):
+    assert main(["simulate3d", "--plan", str(demo / "plan3d.json"), "--out", str(tmp_path / "o")] + option) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda r: r["start"].__setitem__("p", [500.0, 0.0, 0.0]), "start.p .* is outside the volume"),
+    (lambda r: r["target"].__setitem__("p", [0.0, 900.0, 0.0]), "target.p .* is outside the volume"),
+    (lambda r: r["constraints"].__setitem__("kappa_max", -1.0), "kappa_max, dkappa_max must be > 0"),
+])
+def test_a_hand_edited_plan3d_outside_the_volume_or_with_negative_limits_is_refused(demo, tmp_path, capsys,
+                                                                                   edit, message):
+    import re
+
+    record = json.loads((demo / "plan3d.json").read_text())
+    edit(record)
+    plan = tmp_path / "edited.json"
+    plan.write_text(json.dumps(record))
+    assert main(["simulate3d", "--plan", str(plan), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()

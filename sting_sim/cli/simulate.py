@@ -43,16 +43,21 @@ def disturbances_from_args(args) -> Disturbances:
     return Disturbances(seed=args.seed, **values)
 
 
+def _option(name: str) -> str:
+    """The command-line option of a disturbance key: 'delay_s' -> '--delay', 'noise_mm' -> '--noise-mm'."""
+    return "--" + name.removesuffix("_s").replace("_", "-")
+
+
 def check_disturbances(values: dict, seed: int) -> None:
     """InputError (naming the option) unless the disturbances of `values` (gain_error,
     kappa_disturbance [1/mm, its magnitude in 3-D], noise_mm, noise_deg, delay_s) are finite,
     the spreads non-negative, |gain error| < 1, each within its limit, and the seed valid."""
     for name, v in values.items():
         if not math.isfinite(v):
-            raise InputError(f"--{name.replace('_', '-')} must be finite, got {v}")
+            raise InputError(f"{_option(name)} must be finite, got {v}")
     for name in ("noise_mm", "noise_deg", "delay_s"):
         if values[name] < 0:
-            raise InputError(f"--{name.replace('_s', '').replace('_', '-')} must be >= 0, got {values[name]}")
+            raise InputError(f"{_option(name)} must be >= 0, got {values[name]}")
     if abs(values["gain_error"]) >= 1:
         raise InputError(f"--gain-error must lie in (-1, 1), got {values['gain_error']}")
     check_at_most("--delay", values["delay_s"], MAX_DELAY_S, "s")

@@ -44,7 +44,9 @@ def disturbances3d_from_args(args) -> Disturbances3D:
     check_disturbances(values, args.seed)
     registration = parse_floats(args.registration, 6, "--registration") if args.registration is not None else (0.0,) * 6
     check_at_most("--registration position", float(np.linalg.norm(registration[:3])), MAX_NOISE_MM, "mm")
-    check_at_most("--registration rotation", math.degrees(float(np.linalg.norm(registration[3:]))), MAX_NOISE_DEG, "deg")
+    rotation = math.hypot(*registration[3:])  # rad; may be 1e308, whose degrees would overflow
+    if not rotation <= math.radians(MAX_NOISE_DEG):
+        raise InputError(f"--registration rotation {rotation:g} rad is beyond the limit of {MAX_NOISE_DEG:g} deg")
     return Disturbances3D(gain_error=args.gain_error, kappa_disturbance=kappa_d, noise_mm=args.noise_mm,
                           noise_deg=args.noise_deg, delay_s=args.delay, initial_error=registration, seed=args.seed)
 
@@ -57,7 +59,16 @@ def load_plan_and_volume(plan_path) -> tuple[LoadedPlan3D, RiskVolume]:
     volume = load_risk_volume(plan.volume_file)
     if volume.sha256() != plan.volume_sha256:
         raise InputError(f"{plan.volume_file} has changed since it was planned in (sha256 differs); plan again")
+    _check_inside(plan_path, volume, {"start.p": plan.path.p0, "target.p": plan.target_p})
     return plan, volume
+
+
+def _check_inside(plan_path, volume: RiskVolume, points: dict) -> None:
+    """InputError unless each named world point [mm] lies inside the volume (a hand-edited plan)."""
+    grid = volume.grid
+    for name, p in points.items():
+        if not grid.contains(np.asarray(p, float)[None])[0]:
+            raise InputError(f"{plan_path}: {name} ({', '.join(f'{v:g}' for v in p)}) mm is outside the volume")
 
 
 @dataclass(frozen=True)

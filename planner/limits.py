@@ -26,6 +26,8 @@ MAX_MM_PER_PX = 10.0
 # D_c becomes a dilation kernel of D_c / mm_per_px pixels, so it must stay small.
 MAX_PROBE_DIAMETER_MM = 20.0
 MAX_CONTROL_ERROR_MM = 20.0
+# ... and bends no tighter than a 1 mm radius (STING: 100 mm); 1e308 /mm would only overflow the figures.
+MAX_PROBE_KAPPA_PER_MM = 1.0
 # ... and the dilation's cost grows with the kernel's area: a 128 px radius on a 4096 x 4096 map
 # takes ~20 s, a 600 px one (30 mm at 0.05 mm/px) ten minutes.
 MAX_CLEARANCE_PX = 128

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from planner.errors import InputError
 from planner.io import finite_float, read_toml
-from planner.limits import MAX_CONTROL_ERROR_MM, MAX_PROBE_DIAMETER_MM
+from planner.limits import MAX_CONTROL_ERROR_MM, MAX_PROBE_DIAMETER_MM, MAX_PROBE_KAPPA_PER_MM
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,8 @@ class ProbeModel:
 
 
 _NUMBERS = [f.name for f in fields(ProbeModel) if f.name != "name"]
-_MAXIMA = {"outer_diameter_mm": MAX_PROBE_DIAMETER_MM, "control_error_mm": MAX_CONTROL_ERROR_MM}
+_MAXIMA = {"outer_diameter_mm": (MAX_PROBE_DIAMETER_MM, "mm"), "control_error_mm": (MAX_CONTROL_ERROR_MM, "mm"),
+           "kappa_max_per_mm": (MAX_PROBE_KAPPA_PER_MM, "/mm")}
 
 
 def load_probe(path) -> ProbeModel:
@@ -54,8 +55,9 @@ def load_probe(path) -> ProbeModel:
             raise InputError(f"{path}: {key} must be positive, got {value!r}")
         if key == "gain_uncertainty" and value >= 1:
             raise InputError(f"{path}: gain_uncertainty must be below 1, got {value!r}")
-        if value > _MAXIMA.get(key, math.inf):
-            raise InputError(f"{path}: {key} {value!r} mm is beyond the limit of {_MAXIMA[key]!r} mm")
+        limit, unit = _MAXIMA.get(key, (math.inf, ""))
+        if value > limit:
+            raise InputError(f"{path}: {key} {value!r} {unit} is beyond the limit of {limit!r} {unit}")
         if key not in sources:
             raise InputError(f"{path}: {key} has no entry in [sources] (a citation or \"assumed\")")
         data[key] = value

@@ -100,3 +100,15 @@ def test_a_hand_edited_plan3d_outside_the_volume_or_with_negative_limits_is_refu
     err = capsys.readouterr().err
     assert re.search(message, err) and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_a_probe_bending_tighter_than_1_mm_is_refused_before_it_overflows_the_figures(demo, tmp_path, capsys):
+    from planner.bundled import DEFAULT_PROBE
+
+    probe = tmp_path / "probe.toml"
+    probe.write_text(DEFAULT_PROBE.read_text().replace("kappa_max_per_mm = 0.01", "kappa_max_per_mm = 1e308"))
+    assert main(["simulate3d", "--plan", str(demo / "plan3d.json"), "--probe", str(probe),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "kappa_max_per_mm 1e+308 /mm is beyond the limit of 1.0 /mm" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()

@@ -85,6 +85,8 @@ def test_map_start_target_without_a_scenario(cli, tmp_path):
 @pytest.mark.parametrize("extra, words", [
     (["--weights", "0.5,0.6,0.1"], "sum to 1"),
     (["--weights=-0.2,0.6,0.6"], "sum to 1"),
+    (["--target="], "--target needs 3"),  # an empty value is refused, not replaced by the scenario's
+    (["--theta-range="], "--theta-range needs A:B:N"),
     (["--theta-range=-1:-2:5"], "empty or reversed"),
     (["--theta-range=-1:1:0"], "at least 1"),
     (["--theta-range=-1.8:-1.7:10000000"], "heading count 10000000 is beyond the limit of 10000"),

@@ -47,11 +47,11 @@ def prepare(args) -> tuple[Workspace, PlanQuery]:
     else:
         raise InputError("plan needs --scenario FILE, or --map, --start and --target")
     query = ws.query(
-        start=parse_floats(args.start, 4, "--start") if args.start else None,
-        target=parse_floats(args.target, 3, "--target") if args.target else None,
-        thetas=parse_theta_range(args.theta_range) if args.theta_range else None,
-        weights=parse_floats(args.weights, 3, "--weights") if args.weights else None,
-        kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max else None,
+        start=parse_floats(args.start, 4, "--start") if args.start is not None else None,
+        target=parse_floats(args.target, 3, "--target") if args.target is not None else None,
+        thetas=parse_theta_range(args.theta_range) if args.theta_range is not None else None,
+        weights=parse_floats(args.weights, 3, "--weights") if args.weights is not None else None,
+        kappa_max=parse_floats(args.kappa_max, 1, "--kappa-max")[0] if args.kappa_max is not None else None,
         method=args.method, optimizer=args.optimizer)
     return ws, query
 
@@ -104,7 +104,7 @@ def search_entries(args, ws: Workspace, query: PlanQuery) -> EntryResult:
     """The entry search of the command line: poses along the brain outline through the query's
     start, each planned with the query's fan, one selection over all."""
     t0 = time.perf_counter()
-    headings = parse_theta_range(args.entry_headings, "--entry-headings") if args.entry_headings else None
+    headings = parse_theta_range(args.entry_headings, "--entry-headings") if args.entry_headings is not None else None
     poses = entry_poses(ws, query.start, parse_floats(args.entry_span, 1, "--entry-span")[0],
                         parse_floats(args.entry_step, 1, "--entry-step")[0], headings)
     t_poses = time.perf_counter() - t0

@@ -88,10 +88,11 @@ def check_points(p, what: str) -> np.ndarray:
 def check_direction(t, what: str) -> np.ndarray:
     """Unit vector(s) (..., 3) along t; InputError for a non-finite or zero-length vector."""
     t = check_points(t, what)
-    norm = np.linalg.norm(t, axis=-1, keepdims=True)
-    if not np.all(norm > 1e-12):
-        raise InputError(f"{what} has a zero-length direction")
-    return t / norm
+    scale = np.abs(t).max(axis=-1, keepdims=True)
+    if not np.all(scale > 0):
+        raise InputError(f"{what} has no direction (a zero-length vector)")
+    t = t / scale  # so that |t| neither overflows (1e308) nor underflows (1e-300)
+    return t / np.linalg.norm(t, axis=-1, keepdims=True)
 
 
 def check_frame(R, what: str = "start frame R0") -> np.ndarray:

@@ -88,10 +88,6 @@ class Spiral3DBatch:
     def success(self) -> np.ndarray:
         return self.status == CONVERGED
 
-    @property
-    def iterations(self) -> np.ndarray:
-        return self.nit
-
     def curvature_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(max |kappa| (B,), max |dkappa/ds| (B,)) on [0, S], exact up to root-finding round-off."""
         return curvature_bounds_3d_batch(self.coeffs1, self.coeffs2, self.length)

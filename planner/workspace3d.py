@@ -19,7 +19,7 @@ from planner.cspace3d import ClearanceField3D, build_clearance_field_3d
 from planner.errors import InputError
 from planner.fan3d import METHODS_3D, PlanQuery3D, cone_directions
 from planner.io import as_path
-from planner.path3d import check_frame, frame_from_tangent
+from planner.path3d import check_direction, check_frame, frame_from_tangent
 from planner.probe import ProbeModel, load_probe
 from planner.scenario3d import Scenario3D, load_scenario_3d
 from planner.volume import RiskVolume, load_risk_volume
@@ -102,7 +102,7 @@ class Workspace3D:
         count = changes.pop("count", sc.count if sc else DEFAULT_COUNT)
         start_R = changes.pop("start_R", None)
         if start_R is None:
-            start_R = frame_from_tangent(_unit(direction, "start direction"))
+            start_R = frame_from_tangent(check_direction(as_numbers(direction, 3, "start direction"), "start direction"))
         if "directions" not in changes:
             for name, p in (("start", start_p), ("target", target_p)):
                 self._check_point(name, p)  # before the cone: a far-off point would overflow its chord
@@ -152,15 +152,6 @@ def _mm(p) -> str:
     return "(" + ", ".join(f"{v:g}" for v in p) + ")"
 
 
-def _unit(v, what: str) -> np.ndarray:
-    v = np.array(as_numbers(v, 3, what))
-    scale = float(np.abs(v).max())
-    if not 0 < scale < math.inf:
-        raise InputError(f"{what} {_mm(v)} has no direction (zero length)")
-    v = v / scale  # so that |v| neither overflows (1e308) nor underflows (1e-300)
-    return v / np.linalg.norm(v)
-
-
 def _cone(start_p, target_p, cone_deg: float, count) -> tuple:
     """The fan's arrival directions: `count` in a cone of half-angle cone_deg around the chord."""
     if isinstance(count, bool) or not isinstance(count, numbers.Integral) or not 1 <= count <= MAX_DIRECTIONS:
@@ -179,7 +170,8 @@ def _normalised(q: PlanQuery3D) -> PlanQuery3D:
     if isinstance(q.max_order, bool) or not isinstance(q.max_order, numbers.Integral):
         raise InputError(f"max_order must be an integer, got {q.max_order!r}")
     try:
-        directions = [_unit(d, "an arrival direction") for d in q.directions]
+        directions = [check_direction(as_numbers(d, 3, "an arrival direction"), "an arrival direction")
+                      for d in q.directions]
     except TypeError:
         raise InputError("directions must be a sequence of (x, y, z) vectors") from None
     if not directions:

@@ -21,7 +21,7 @@ from planner.cspace3d import ClearanceField3D
 from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, with_verdict
 from planner.fan import CLEARANCE_SPACING_MM, EVALUATE_CHUNK, PlanResult, deform_in_orders, worth_deforming
 from planner.names import NO_CONVERGENCE
-from planner.path3d import CurvaturePath3D, curvature_bounds_3d_batch, frame_from_tangent, pad_coeffs, sample_batch_3d
+from planner.path3d import CurvaturePath3D, curvature_bounds_3d_batch, frame_from_tangent, pad_coeffs, sample_paths_3d
 from planner.spiral3d import solve_cubic3d_arrays
 from planner.volume import RiskVolume
 
@@ -93,15 +93,13 @@ def evaluate_batch_3d(paths: list[CurvaturePath3D], volume: RiskVolume, field_: 
     groups = [range(k, min(k + EVALUATE_CHUNK, len(paths))) for k in range(0, len(paths), EVALUATE_CHUNK)]
 
     def figures(group):
-        c1, c2 = pad_coeffs([p.coeffs1 for p in group], [p.coeffs2 for p in group])
-        length = np.array([p.length for p in group])
-        s, points, _ = sample_batch_3d(np.array([p.p0 for p in group]), np.array([p.R0 for p in group]), c1, c2,
-                                       length, CLEARANCE_SPACING_MM)
+        s, points, _ = sample_paths_3d(group, CLEARANCE_SPACING_MM)
         inside = volume.grid.contains(points)
         distance = field_.distance_at(points.reshape(-1, 3)).reshape(inside.shape)
         voxel = np.clip(np.rint(volume.grid.world_to_voxel(points)).astype(int), 0, np.array(volume.grid.shape) - 1)
         clearance, eta = clearance_and_risk(s, inside, distance, volume.risk_at((voxel[..., 0], voxel[..., 1], voxel[..., 2])))
-        return (clearance, eta, *curvature_bounds_3d_batch(c1, c2, length))
+        c1, c2 = pad_coeffs([p.coeffs1 for p in group], [p.coeffs2 for p in group])
+        return (clearance, eta, *curvature_bounds_3d_batch(c1, c2, [p.length for p in group]))
 
     return evaluate_in_chunks(paths, groups, figures, limits)
 

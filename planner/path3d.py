@@ -316,6 +316,13 @@ def sample_batch_3d(p0, R0, coeffs1, coeffs2, length, ds: float):
     return s, p, R
 
 
+def sample_paths_3d(paths, ds: float):
+    """sample_batch_3d of CurvaturePath3D objects of any orders (padded to one): (s, p, R) as there."""
+    c1, c2 = pad_coeffs([p.coeffs1 for p in paths], [p.coeffs2 for p in paths])
+    return sample_batch_3d(np.array([p.p0 for p in paths]), np.array([p.R0 for p in paths]), c1, c2,
+                           np.array([p.length for p in paths]), ds)
+
+
 def _uniform_grid(length, steps):
     return length[:, None] * (np.arange(steps + 1) / steps)
 

@@ -11,7 +11,7 @@ import numpy as np
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.names import FEASIBLE
-from planner.path3d import pad_coeffs, sample_batch_3d
+from planner.path3d import sample_paths_3d
 from planner.planfile3d import plan3d_record
 from planner.workspace import plan
 from planner.workspace3d import Workspace3D
@@ -94,9 +94,7 @@ def _polylines(paths) -> list[np.ndarray]:
     """Each 3-D path sampled every <= DRAW_SPACING_MM, in one batched integration."""
     if not paths:
         return []
-    c1, c2 = pad_coeffs([p.coeffs1 for p in paths], [p.coeffs2 for p in paths])
-    _, points, _ = sample_batch_3d(np.array([p.p0 for p in paths]), np.array([p.R0 for p in paths]), c1, c2,
-                                   np.array([p.length for p in paths]), DRAW_SPACING_MM)
+    _, points, _ = sample_paths_3d(paths, DRAW_SPACING_MM)
     return list(points)  # rows padded with their end point: harmless in a drawing
 
 

@@ -111,6 +111,14 @@ class _PlaneGains:
         """The path's curvature rate, as a body-frame (dkappa1, dkappa2)/ds [1/mm^2] feedforward."""
         return _roll_block_inverse(err.Q) @ err.dkappa_ref
 
+    def _integrated(self, kappa: np.ndarray, state: LawState3D, err: RMFError, ds: float,
+                    act: ActuatorModel) -> np.ndarray:
+        """`kappa`, after integrating the lateral error over ds [mm] unless |kappa| is at the
+        command limit (anti-windup, as in 2-D)."""
+        saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
+        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / self._gains["k_i"])
+        return kappa
+
 
 @dataclass(frozen=True)
 class FrenetPI3D(_PlaneGains):
@@ -125,10 +133,7 @@ class FrenetPI3D(_PlaneGains):
         after ds [mm] of progress."""
         g = self._gains
         kappa_path = err.kappa_ref - g["k_theta"] * err.angular - g["k_y"] * err.e - g["k_i"] * state.integral
-        kappa = _roll_block_inverse(err.Q) @ kappa_path
-        saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
-        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / g["k_i"])
-        return kappa
+        return self._integrated(_roll_block_inverse(err.Q) @ kappa_path, state, err, ds, act)
 
 
 @dataclass(frozen=True)
@@ -146,9 +151,7 @@ class ChainedForm3D(_PlaneGains):
         kappa = self.exact(err, state.integral, g)
         if kappa is None:  # outside the chained form's domain: its linearisation
             kappa = FrenetPI3D(self.omega).curvature(err, LawState3D(state.s, state.integral.copy()), 0.0, act)
-        saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
-        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / g["k_i"])
-        return kappa
+        return self._integrated(kappa, state, err, ds, act)
 
     @staticmethod
     def exact(err: RMFError, integral: np.ndarray, g: dict) -> np.ndarray | None:

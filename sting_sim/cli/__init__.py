@@ -1,6 +1,7 @@
 """The `sting-sim` command. Each subcommand imports only what it needs (Drake only to simulate)."""
 
 import argparse
+import importlib
 import os
 import re
 import sys
@@ -35,6 +36,15 @@ def _version() -> str:
         return "unknown"
 
 
+def _deferred(module: str, function: str):
+    """A command that imports sting_sim.cli.<module> only when it runs (so that `sting-sim
+    --help` and the other commands do not load Drake, matplotlib or the planner)."""
+    def run(args) -> int:
+        return getattr(importlib.import_module(f"sting_sim.cli.{module}"), function)(args)
+
+    return run
+
+
 def _cmd_spiral(args) -> int:
     from sting_sim.cli import spiral as spiral_cmd
 
@@ -47,54 +57,6 @@ def _cmd_spiral(args) -> int:
     start = parse_floats(args.start, 4, "--start")
     goal = parse_floats(args.goal, 4, "--goal")
     return spiral_cmd.run_single(start, goal, args.json)
-
-
-def _cmd_riskmap(args) -> int:
-    from sting_sim.cli import riskmap as riskmap_cmd
-
-    return riskmap_cmd.run(args)
-
-
-def _cmd_plan(args) -> int:
-    from sting_sim.cli import plan as plan_cmd
-
-    return plan_cmd.run(args)
-
-
-def _cmd_plan3d(args) -> int:
-    from sting_sim.cli import plan3d as plan3d_cmd
-
-    return plan3d_cmd.run(args)
-
-
-def _cmd_simulate3d(args) -> int:
-    from sting_sim.cli import simulate3d as simulate3d_cmd
-
-    return simulate3d_cmd.run_simulate3d(args)
-
-
-def _cmd_demo3d(args) -> int:
-    from sting_sim.cli import simulate3d as simulate3d_cmd
-
-    return simulate3d_cmd.run_demo3d(args)
-
-
-def _cmd_simulate(args) -> int:
-    from sting_sim.cli import simulate as simulate_cmd
-
-    return simulate_cmd.run_simulate(args)
-
-
-def _cmd_demo(args) -> int:
-    from sting_sim.cli import simulate as simulate_cmd
-
-    return simulate_cmd.run_demo(args)
-
-
-def _cmd_montecarlo(args) -> int:
-    from sting_sim.cli import montecarlo as montecarlo_cmd
-
-    return montecarlo_cmd.run(args)
 
 
 def _add_disturbance_options(p) -> None:
@@ -151,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--entry-headings", metavar="A:B:N",
                    help="entry search: N headings per entry from A to B [rad] relative to the inward normal "
                         "(default: the normal)")
-    p.set_defaults(func=_cmd_plan)
+    p.set_defaults(func=_deferred("plan", "run"))
 
     p = sub.add_parser("plan3d", help="plan a cone of 3-D paths in a risk volume and select one (eq. 10)",
                        description="Plan 3-D paths with two curvature polynomials in a rotation-minimising frame "
@@ -175,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", metavar="ALPHA,BETA,GAMMA", help="eq. 10 weights: length, clearance, risk (sum 1)")
     p.add_argument("--method", choices=("sting", "cubic"), help="obstacle method (default: the scenario's, else sting)")
     p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
-    p.set_defaults(func=_cmd_plan3d)
+    p.set_defaults(func=_deferred("plan3d", "run"))
 
     p = sub.add_parser("simulate3d", help="follow a 3-D plan in a closed-loop Drake simulation",
                        description="Simulate the probe tip in space following plan3d.json's selected path (3-D "
@@ -198,14 +160,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="registration error of the true start pose: position [mm, world] and a rotation vector "
                         "[rad] in the start frame")
     p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
-    p.set_defaults(func=_cmd_simulate3d)
+    p.set_defaults(func=_deferred("simulate3d", "run_simulate3d"))
 
     p = sub.add_parser("demo3d", help="plan default3d and follow it in the 3-D closed loop",
                        description="plan3d on data/scenarios/default3d.toml, then simulate3d with the default "
                                    "controller in nominal tissue; writes plan3d.json, plan3d.png, plan3d.html, "
                                    "sim3d.json, tracking3d.png and recording3d.html.")
     p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
-    p.set_defaults(func=_cmd_demo3d)
+    p.set_defaults(func=_deferred("simulate3d", "run_demo3d"))
 
     p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",
                        description="Simulate the probe following plan.json's selected path; write "
@@ -232,13 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
                    help="a replanned path branches off the current path at the tip's progress, keeping the error "
                         "integral (default), or starts at the tracked tip")
-    p.set_defaults(func=_cmd_simulate)
+    p.set_defaults(func=_deferred("simulate", "run_simulate"))
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
                        description="Plan data/scenarios/default.toml and follow it with the chained-form "
                                    "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
-    p.set_defaults(func=_cmd_demo)
+    p.set_defaults(func=_deferred("simulate", "run_demo"))
 
     p = sub.add_parser("montecarlo", help="robustness study: many plan-then-follow runs under uncertainty",
                        description="Draw tissue gain and curvature disturbances, tracker noise, entry-pose "
@@ -273,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
                        ("registration_deg", "deg"), ("target_shift_mm", "mm")):
         p.add_argument("--" + name.replace("_", "-"), dest=name, type=float, metavar="X",
                        help=f"override the scenario's {name} [{unit}]")
-    p.set_defaults(func=_cmd_montecarlo)
+    p.set_defaults(func=_deferred("montecarlo", "run"))
 
     p = sub.add_parser("riskmap", help="build a risk map (PNG) or a risk volume (NIfTI)",
                        description="Build a six-level risk map from a coronal slice of the MNI ICBM152 2009a "
@@ -286,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", metavar="MAP", help="TOML mapping labels to level names (schema sting-labels/1)")
     p.add_argument("--out", type=path, required=True, metavar="FILE",
                    help="output: a PNG (a .toml sidecar is written beside it) or a .nii/.nii.gz volume")
-    p.set_defaults(func=_cmd_riskmap)
+    p.set_defaults(func=_deferred("riskmap", "run"))
     return parser
 
 

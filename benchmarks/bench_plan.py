@@ -25,6 +25,8 @@ from planner import Workspace, plan
 from planner.entry import entry_poses, plan_entries
 from planner.names import METHODS, OPTIMIZERS
 
+from ompl_rrt import solve_rrt_star  # benchmarks/, beside this script
+
 SCENARIOS = ("default", "left", "paper")
 
 
@@ -148,19 +150,10 @@ def ompl_baseline(riskmap, query, field_, theta_T, seconds=1.0):
         start.setX(query.start[0]); start.setY(query.start[1]); start.setYaw(query.start[2])  # noqa: E702
         goal.setX(query.target[0]); goal.setY(query.target[1]); goal.setYaw(theta_T)  # noqa: E702
         ss.setStartAndGoalStates(start, goal)
-        objective = ob.PathLengthOptimizationObjective(si)
-        if stop_at_first:  # any path satisfies an infinite threshold: RRT* stops at its first
-            objective.setCostThreshold(ob.Cost(float("inf")))
-        ss.setOptimizationObjective(objective)
-        ss.setPlanner(og.RRTstar(si))
-        ss.setup()
-        t0 = time.perf_counter()
-        ss.solve(seconds)
-        elapsed = time.perf_counter() - t0
-        if not ss.haveExactSolutionPath():
+        elapsed, path = solve_rrt_star(ss, stop_at_first, seconds)
+        if path is None:
             results[label] = (elapsed, None, None, None)
             continue
-        path = ss.getSolutionPath()
         length = path.length()
         path.interpolate(max(2, int(length / 0.25)))
         xy = np.array([[path.getState(i).getX(), path.getState(i).getY()] for i in range(path.getStateCount())])

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from ompl_rrt import solve_rrt_star  # noqa: E402
 from random_queries3d import mni_workspace, outside_depth, random_queries3d  # noqa: E402
 
 from planner import Workspace3D, plan  # noqa: E402
@@ -251,19 +252,10 @@ def ompl_vana_owen(ws, query, arrivals, brain, seconds: float, ob, og):
         for t in arrivals:
             goal.addState(_state(space, frame, query.target_p, t))
         ss.setGoal(goal)
-        objective = ob.PathLengthOptimizationObjective(si)
-        if stop_at_first:  # any path satisfies an infinite threshold: RRT* stops at its first
-            objective.setCostThreshold(ob.Cost(float("inf")))
-        ss.setOptimizationObjective(objective)
-        ss.setPlanner(og.RRTstar(si))
-        ss.setup()
-        t0 = time.perf_counter()
-        ss.solve(seconds)
-        elapsed = time.perf_counter() - t0
-        if not ss.haveExactSolutionPath():
+        elapsed, path = solve_rrt_star(ss, stop_at_first, seconds)
+        if path is None:
             out[label] = (elapsed, None)
             continue
-        path = ss.getSolutionPath()
         length = path.length()
         path.interpolate(max(2, int(math.ceil(length / CHECK_MM)) + 1))
         local = np.array([[path.getState(i)[a] for a in range(3)] for i in range(path.getStateCount())])

@@ -130,14 +130,14 @@ def plan(query: PlanQuery, workspace: Workspace, cost=None) -> PlanResult:
     """Plan the fan of `query` in `workspace` (paper section III), after validating both; in 3-D
     for a Workspace3D and its PlanQuery3D (planner.fan3d.plan_fan_3d). Raises InputError for a
     bad query; a query with no feasible candidate is a result with `selected` None, not an error."""
-    from planner.workspace3d import Workspace3D  # here: workspace3d builds on this module
+    if not isinstance(workspace, Workspace):
+        from planner.workspace3d import Workspace3D  # here, and only off the 2-D path: it builds on this module
 
-    if isinstance(workspace, Workspace3D):
+        if not isinstance(workspace, Workspace3D):
+            raise InputError(f"plan needs a Workspace or a Workspace3D, got {type(workspace).__name__}")
         from planner.fan3d import plan_fan_3d
 
         return plan_fan_3d(workspace.validate(query), workspace.volume, workspace.field)
-    if not isinstance(workspace, Workspace):
-        raise InputError(f"plan needs a Workspace, got {type(workspace).__name__}")
     query = workspace.validate(query)
     return plan_fan(query, workspace.riskmap, workspace.field, cost)
 

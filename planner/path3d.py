@@ -90,7 +90,7 @@ def check_direction(t, what: str) -> np.ndarray:
     t = check_points(t, what)
     scale = np.abs(t).max(axis=-1, keepdims=True)
     if not np.all(scale > 0):
-        raise InputError(f"{what} has no direction (a zero-length vector)")
+        raise InputError(f"{what} is a zero-length vector: it has no direction")
     t = t / scale  # so that |t| neither overflows (1e308) nor underflows (1e-300)
     return t / np.linalg.norm(t, axis=-1, keepdims=True)
 

@@ -196,9 +196,10 @@ def make_state(r, J, h, A, worst_short, worst_hinge, margin_mm: float) -> _State
 def hinge_residuals(ratio):
     """sqrt(rho) max(0, |v| - 1) of bound ratios v = value / limit (B, m) (a squared hinge on
     each bound in the least-squares merit) and its derivative d residual / d v."""
-    over = np.abs(ratio) > 1
+    size = np.abs(ratio)
+    over = size > 1
     rho = np.sqrt(HINGE_WEIGHT)
-    return rho * np.where(over, np.abs(ratio) - 1, 0.0), rho * np.where(over, np.sign(ratio), 0.0)
+    return rho * np.where(over, size - 1, 0.0), rho * np.where(over, np.sign(ratio), 0.0)
 
 
 class _Residuals:
@@ -277,7 +278,8 @@ class _Residuals:
         B, n1 = coeffs.shape
         M = len(self.mid_u)
         th_poly = theta_coeffs(self.p.starts[rows, 2], coeffs)
-        trig = np.exp(1j * ((th_poly * S[:, None] ** np.arange(n1 + 1)) @ self.u_pow))  # midpoints, then points
+        theta = (th_poly * S[:, None] ** np.arange(n1 + 1)) @ self.u_pow  # midpoints, then points
+        trig = unit_phasors(theta)
         e = trig[:, :M] * (S * self.h_u)[:, None]  # exp(i theta) ds per interval
         xy = np.empty((B, M + 1), complex)
         xy[:, 0] = 0.0
@@ -289,12 +291,15 @@ class _Residuals:
         J[...] = 0.0
         b, j = np.nonzero(short > 0)  # only points short of the clearance have a gradient
         if len(b):
-            hit = np.unique(b)
+            hit, slot = _groups(b)
             # d theta / d c_k = S^(k+1) u^(k+1) / (k+1) at the midpoints, and point j integrates
-            # the intervals before it: one cumulative sum of the per-interval derivatives
-            dxy_dc = np.zeros((B, M + 1, n1 - 1), complex)
-            dxy_dc[hit, 1:] = np.cumsum(e[hit, :, None] * self.mid_pow, axis=1)
-            dxy_dc_bj = dxy_dc[b, j] * (1j * S[b, None] ** np.arange(2, n1 + 1))
+            # the intervals before it: one cumulative sum of the per-interval derivatives, over
+            # the rows with a hit and up to the last point hit
+            last = j.max()
+            dxy_dc = np.empty((len(hit), last + 1, n1 - 1), complex)
+            dxy_dc[:, 0] = 0.0
+            np.cumsum(e[hit, :last, None] * self.mid_pow[:last], axis=1, out=dxy_dc[:, 1:])
+            dxy_dc_bj = dxy_dc[slot, j] * (1j * S[b, None] ** np.arange(2, n1 + 1))
             g = (gx[b, j] - 1j * gy[b, j]) * root[b, j]  # conj(grad) so that Re(g dxy) = grad . dxy
             J[b, j, :-1] = -(g[:, None] * dxy_dc_bj).real
             # d s_j / d S = u_j: along the path; and d sqrt(S w_j) / d S
@@ -323,6 +328,24 @@ class _Residuals:
         J[:, m:, :-1] = w_dkappa[..., None] * k[1:] * S_pow[:, None, :-1] * V[None, :, :-1]
         J[:, m:, -1] = w_dkappa * CHECK_POINTS * ddkap
         return r
+
+
+def _groups(b):
+    """(the distinct values of the sorted index array b, each element's position among them):
+    np.unique(b, return_inverse=True) without its sort."""
+    first = np.empty(len(b), bool)
+    first[0] = True
+    np.not_equal(b[1:], b[:-1], out=first[1:])
+    return b[first], np.cumsum(first) - 1
+
+
+def unit_phasors(theta):
+    """exp(i theta) elementwise, by cos and sin written into the real and imaginary parts: the
+    same values as np.exp(1j * theta) in about two thirds of the time."""
+    out = np.empty(np.shape(theta), complex)
+    np.cos(theta, out=out.real)
+    np.sin(theta, out=out.imag)
+    return out
 
 
 def min_norm_step(A, h):

@@ -110,7 +110,8 @@ def polyval_rows(coeffs, s):
     expand = (slice(None),) + (None,) * (np.ndim(s) - 1)
     out = np.broadcast_to(coeffs[:, -1][expand], np.shape(s)).copy()
     for i in range(coeffs.shape[1] - 2, -1, -1):
-        out = out * s + coeffs[:, i][expand]
+        out *= s
+        out += coeffs[:, i][expand]
     return out
 
 
@@ -119,24 +120,29 @@ def sample_batch(start, coeffs, length, ds: float, nodes: int = 8):
     equal intervals; rows are padded to the longest by repeating the end point (zero-length
     intervals), so a row's values do not depend on the rest of the batch.
 
-    start (B, 3) poses, coeffs (B, n+1), length (B,). Returns s, x, y, theta, each (B, N+1),
-    with x, y integrated per interval by `nodes`-point Gauss-Legendre: 8 makes them as exact as
-    the end state; 2 errs by ~h^5 kappa^4 / 4320 per interval of h mm (1e-15 mm at 0.25 mm), which
-    is plenty for sampling a clearance field."""
+    start (B, 3) poses, coeffs (B, n+1), length (B,). Returns s, x, y, each (B, N+1), with x, y
+    integrated per interval by `nodes`-point Gauss-Legendre: 8 makes them as exact as the end
+    state; 2 errs by ~h^5 kappa^4 / 4320 per interval of h mm (1e-15 mm at 0.25 mm), which is
+    plenty for sampling a clearance field."""
     n = np.maximum(1, np.ceil(length / ds)).astype(int)
     j = np.arange(n.max() + 1)
     s = length[:, None] * np.minimum(j[None, :] / n[:, None], 1.0)
     h = np.diff(s, axis=1)
-    t, w = _GL_NODES[nodes]
-    at = s[:, :-1, None] + h[..., None] * (t + 1) / 2
-    th_poly = theta_coeffs(start[:, 2], coeffs)
-    th = polyval_rows(th_poly, at)
-    dx = (np.cos(th) @ w) * h / 2
-    dy = (np.sin(th) @ w) * h / 2
-    zero = np.zeros((len(length), 1))
-    x = start[:, :1] + np.concatenate([zero, np.cumsum(dx, axis=1)], axis=1)
-    y = start[:, 1:2] + np.concatenate([zero, np.cumsum(dy, axis=1)], axis=1)
-    return s, x, y, polyval_rows(th_poly, s)
+    at_fraction, half_weights = _GL_HALF[nodes]
+    at = h[..., None] * at_fraction
+    at += s[:, :-1, None]
+    th = polyval_rows(theta_coeffs(start[:, 2], coeffs), at)
+    x, y = np.empty(s.shape), np.empty(s.shape)
+    x[:, 0] = y[:, 0] = 0.0
+    np.cumsum((np.cos(th) @ half_weights) * h, axis=1, out=x[:, 1:])
+    np.cumsum((np.sin(th, out=th) @ half_weights) * h, axis=1, out=y[:, 1:])
+    x += start[:, :1]
+    y += start[:, 1:2]
+    return s, x, y
+
+
+# per Gauss-Legendre rule: the nodes as fractions of an interval and the weights halved
+_GL_HALF = {n: ((t + 1) / 2, w / 2) for n, (t, w) in _GL_NODES.items()}
 
 
 @dataclass(frozen=True)
@@ -178,10 +184,10 @@ class CurvaturePath:
     def sample(self, ds: float) -> PathSamples:
         """Samples at spacing at most `ds` [mm], both ends included; x, y integrated per interval
         by 8-point Gauss-Legendre, so they are as exact as the end state."""
-        s, x, y, theta = sample_batch(np.array([self.start], float), np.asarray(self.coeffs, float)[None],
-                                      np.array([self.length], float), ds)
-        s, x, y, theta = s[0], x[0], y[0], theta[0]
-        return PathSamples(s, x, y, theta, self.kappa(s), polyval(polyder(self.coeffs), s))
+        s, x, y = sample_batch(np.array([self.start], float), np.asarray(self.coeffs, float)[None],
+                               np.array([self.length], float), ds)
+        s, x, y = s[0], x[0], y[0]
+        return PathSamples(s, x, y, self.theta(s), self.kappa(s), polyval(polyder(self.coeffs), s))
 
     def curvature_bounds(self) -> tuple[float, float]:
         """Exact (max |kappa|, max |dkappa/ds|) on [0, S], from the polynomials' critical points."""

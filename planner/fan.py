@@ -120,7 +120,7 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
         start = np.array([p.start for p in group], float)
         coeffs = np.array([p.coeffs for p in group], float)
         length = np.array([p.length for p in group], float)
-        s, x, y, _ = sample_batch(start, coeffs, length, CLEARANCE_SPACING_MM, nodes=2)
+        s, x, y = sample_batch(start, coeffs, length, CLEARANCE_SPACING_MM, nodes=2)
         on_map = riskmap.grid.contains(x, y)
         r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
         clearance, risk = clearance_and_risk(s, on_map, field_.distance_at(x, y), riskmap.risk_at((r_idx, c_idx)))

@@ -6,7 +6,7 @@ are matched modulo 2 pi: the path turns by the goal-minus-start heading wrapped 
 
 Newton's method on the four end-point equations with the analytic Jacobian (eq. 2-3). The
 update p <- p + mu dp (eq. 4) uses the paper's constant gain when `gain` is given; by default
-mu is chosen by backtracking (Armijo) on a length-scaled residual, with S kept positive. The
+mu is chosen by backtracking (Armijo) on the squared end-point residual, with S kept positive. The
 Jacobian's columns are scaled by S^-k before solving, which leaves the Newton step unchanged but
 keeps the 4x4 solve well conditioned for long paths.
 """
@@ -156,13 +156,14 @@ def _residual(start, goal, coeffs, S):
     return r, J
 
 
-def _merit(r, weights):
-    """Squared weighted residual; weights (1, 1, L, L²) make heading and curvature lengths."""
-    rw = r * weights
-    return np.add.reduce(rw * rw, axis=1)
+def _merit(r):
+    """The squared end-point residual as it is (mm, rad, 1/mm): the position error dominates it.
+    Weighting heading and curvature by the chord L and L² made Armijo's test refuse full Newton
+    steps that cut the position error 40-fold (such a step leaves heading and curvature errors of
+    about its square), so a typical solve took two more evaluations and wide turns stalled."""
+    return np.add.reduce(r * r, axis=1)
 
 
-_MERIT_POWERS = np.array([0.0, 0.0, 1.0, 2.0])  # weights = L ** _MERIT_POWERS, L the chord
 _TOL = np.array([[TOL_MM, TOL_MM, TOL_RAD, TOL_KAPPA]])
 
 
@@ -211,7 +212,7 @@ def solve_cubic_arrays(starts, goals, gain: float | None = None, max_iter: int =
 
 def _solve_chunk(starts, goals, gain, max_iter) -> SpiralBatch:
     status, chord = _screen(starts, goals)
-    state = _NewtonState(*initial_guess(starts, goals), starts, goals, chord[:, None] ** _MERIT_POWERS)
+    state = _NewtonState(*initial_guess(starts, goals), starts, goals)
     max_S = MAX_LENGTH_FACTOR * chord
     nit = np.zeros(len(starts), int)
     active = status == -1  # still iterating
@@ -254,13 +255,13 @@ class _NewtonState:
     """The batch's current iterate p = [coeffs, S] (B, 5), with its residual r, Jacobian J and
     merit phi."""
 
-    def __init__(self, coeffs, S, starts, goals, weights):
-        self.starts, self.goals, self.weights = starts, goals, weights
+    def __init__(self, coeffs, S, starts, goals):
+        self.starts, self.goals = starts, goals
         self.p = np.empty((len(S), 5))
         self.p[:, :4] = coeffs
         self.p[:, 4] = S
         self.r, self.J = _residual(starts, goals, coeffs, S)
-        self.phi = _merit(self.r, weights)
+        self.phi = _merit(self.r)
 
     @property
     def S(self):
@@ -283,7 +284,7 @@ class _NewtonState:
             if np.count_nonzero(positive) < len(positive):  # such a row is not taken anyway
                 np.maximum(S_try, min_S, out=S_try)
             r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
-            phi_try = _merit(r_try, self.weights)
+            phi_try = _merit(r_try)
             accept = pending & positive
             accept &= np.isfinite(phi_try)
             if gain is None:

@@ -70,6 +70,23 @@ def test_the_batch_as_arrays_is_the_list_of_results():
     assert list(zip(max_k, max_dk)) == [r.curvature_bounds() for r in results]
 
 
+def test_wide_turns_all_converge_in_a_few_newton_steps():
+    # 3000 seeded goals 40-150 mm away, start and arrival headings each within 1.2 rad of the
+    # chord, end curvatures within 0.01 /mm. Armijo's test on a chord-weighted residual left 14
+    # of them stalled and the batch needed 10 iterations on average.
+    rng = np.random.default_rng(3)
+    n = 3000
+    chord, d = rng.uniform(-np.pi, np.pi, n), rng.uniform(40.0, 150.0, n)
+    starts = np.column_stack([np.zeros(n), np.zeros(n), chord + rng.uniform(-1.2, 1.2, n), rng.uniform(-0.01, 0.01, n)])
+    goals = np.column_stack([d * np.cos(chord), d * np.sin(chord), chord + rng.uniform(-1.2, 1.2, n),
+                             rng.uniform(-0.01, 0.01, n)])
+    batch = solve_cubic_arrays(starts, goals)
+    assert batch.success.all()
+    assert np.abs(batch.residual[:, :2]).max() <= 1e-10
+    assert batch.nit.mean() <= 5.0
+    assert batch.nit.max() <= 12
+
+
 def test_the_papers_fixed_gain_update_also_converges():
     goal = (130.0, 160.0, 0.5, 0.008)
     result = solve_cubic(PAPER_START, goal, gain=0.5)

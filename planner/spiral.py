@@ -286,9 +286,10 @@ class _NewtonState:
             r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
             phi_try = _merit(r_try)
             accept = pending & positive
-            accept &= np.isfinite(phi_try)
-            if gain is None:
+            if gain is None:  # the test also refuses a NaN or infinite phi_try
                 accept &= phi_try <= self.phi - armijo * mu
+            else:
+                accept &= np.isfinite(phi_try)
             self._take(accept, p_try, r_try, J_try, phi_try)
             pending &= ~accept
             if not np.count_nonzero(pending):

@@ -176,8 +176,9 @@ def main():
     cli_us = batch_cli_us_per_solve()
 
     rows = [
-        ("sting-sim batched fan (61), per solve", fan, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm"),
-        ("  ... as arrays (solve_cubic_arrays)", fan_arrays, "the same solve without 61 result objects"),
+        ("sting-sim batched fan (61), per solve", fan_arrays, f"{ok}/61 converged, worst |dx,dy| {worst:.1e} mm "
+                                                             "(solve_cubic_arrays, as planner.fan calls it)"),
+        ("  ... with 61 result objects", fan, "solve_cubic_batch: the same solve, a SpiralResult per row"),
         ("sting-sim single solve", single, "same solver, batch of one"),
         ("scipy.optimize.root (hybr), per solve", scipy_t, f"own FD Jacobian, worst |dx,dy| {scipy_worst:.1e} mm"),
         ("scipy root + our analytic Jacobian", scipy_jac_t, f"worst |dx,dy| {scipy_jac_worst:.1e} mm"),
@@ -194,12 +195,12 @@ def main():
     print()
     print(f"goal <= 50 us per solve, spiral --batch: {cli_us[0]:.1f} us wall-clock, {cli_us[1]:.1f} us CPU "
           "(from outside: 10000 entries minus 2000)")
-    print(f"goal <= 20 us per solve in the fan:     {fan * 1e6:.1f} us")
+    print(f"goal <= 20 us per solve in the fan:     {fan_arrays * 1e6:.1f} us")
     print(f"goal <= 300 us for one solve:           {single * 1e6:.1f} us")
-    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan:.0f}x batched ({scipy_t / fan_arrays:.0f}x as arrays), "
-          f"{scipy_t / single:.1f}x single (goal >= 50x)")
-    print(f"  ... when scipy is given our Jacobian: {scipy_jac_t / fan:.0f}x batched, {scipy_jac_t / single:.1f}x single")
-    print(f"speed-up over Euler + finite diffs:     {euler_t / fan:.0f}x batched, {euler_t / single:.0f}x single")
+    print(f"speed-up over scipy.optimize.root:      {scipy_t / fan_arrays:.0f}x in the fan (goal >= 50x; "
+          f"{scipy_t / fan:.0f}x with result objects), {scipy_t / single:.1f}x single")
+    print(f"  ... when scipy is given our Jacobian: {scipy_jac_t / fan_arrays:.0f}x in the fan, {scipy_jac_t / single:.1f}x single")
+    print(f"speed-up over Euler + finite diffs:     {euler_t / fan_arrays:.0f}x in the fan, {euler_t / single:.0f}x single")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, w
 from planner.names import COLLISION, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
 from planner.optimize import Goal, optimize_path, polish_batch, retarget
 from planner.riskmap import RiskMap
-from planner.spiral import solve_cubic_batch
+from planner.spiral import solve_cubic_arrays
 
 NEIGHBOUR_SWEEPS = 1  # rounds of re-aiming rescued neighbours at the candidates still infeasible
 FINISH_MERIT = 0.5  # Gauss-Newton results this close (merit relative to its start) are finished by SLSQP
@@ -190,7 +190,7 @@ class _Rows:
     fan: np.ndarray
 
     def path(self, i, coeffs, length) -> CurvaturePath:
-        return CurvaturePath(tuple(self.starts[i, :3]), coeffs, float(length))
+        return CurvaturePath(tuple(self.starts[i, :3].tolist()), coeffs, float(length))
 
 
 def _deform_batched(out: list[Candidate], rows: _Rows, query: PlanQuery, riskmap, field_) -> None:
@@ -334,15 +334,17 @@ def plan_fans(queries: list[PlanQuery], riskmap: RiskMap, field_: ClearanceField
                 goals.append((q.target[0], q.target[1], th, k))
                 fans.append(f)
     rows = _Rows(np.array(starts, float), np.array(goals, float), np.array(fans))
-    cubics = solve_cubic_batch(rows.starts, rows.goals)
+    cubics = solve_cubic_arrays(rows.starts, rows.goals)
+    paths = [rows.path(i, cubics.coeffs[i], cubics.length[i]) if ok else None
+             for i, ok in enumerate(cubics.success.tolist())]
     timings["cubic_fan"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    verdicts = iter(evaluate_batch([res.path for res in cubics if res.success], riskmap, field_, query))
+    verdicts = iter(evaluate_batch([p for p in paths if p is not None], riskmap, field_, query))
     candidates = []
-    for (th, k), res in zip(labels, cubics):
-        if res.success:
-            candidates.append(make_candidate(th, k, res.path, "cubic", *next(verdicts)))
+    for (th, k), path in zip(labels, paths):
+        if path is not None:
+            candidates.append(make_candidate(th, k, path, "cubic", *next(verdicts)))
         else:
             candidates.append(Candidate(th, k, NO_CONVERGENCE, (), None, "cubic"))
     timings["evaluate_cubics"] = time.perf_counter() - t0

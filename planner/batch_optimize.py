@@ -121,7 +121,7 @@ def iterate(model, z, max_iter: int, project: bool, accept=None):
         rows = np.flatnonzero(active)
         if not len(rows):
             break
-        current = state.rows(rows)
+        current = state if len(rows) == B else state.rows(rows)  # read before state.put below
         trial_z = z[rows] + _kkt_step(current.J, current.r, current.A, current.h, lam[rows])
         if project:
             trial_z = model.project(trial_z, rows)

@@ -9,7 +9,6 @@ bilinear field it samples, so an optimiser sees one consistent function.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage as ndi
 
 from planner.cspace import ClearanceField
 from planner.frame import Grid
@@ -42,6 +41,8 @@ def window_cost(field: ClearanceField, lam: float = 1.0, sigma_mm: float | None 
     D_c / 2) on a (2 D_c + 1)² window. One convolution per map. D is floored at floor * D_c so
     that f stays finite inside obstacles. Integrating f gives eq. 9: int lambda/D ds - S lambda/D_c.
     """
+    from scipy import ndimage as ndi  # here: the default (sting) method does not need scipy.ndimage
+
     grid, d_c = field.grid, field.clearance_mm
     half = max(1, int(round(d_c / grid.mm_per_px)))
     sigma_px = (sigma_mm if sigma_mm is not None else d_c / 2) / grid.mm_per_px
@@ -54,6 +55,8 @@ def window_cost(field: ClearanceField, lam: float = 1.0, sigma_mm: float | None 
 def inverse_distance_cost(avoid: np.ndarray, grid: Grid, lam: float = 1.0, floor_mm: float = 0.5) -> FieldCost:
     """Thompson and Kagami's L (eq. 6) as an integrand: f = sum_i lambda / nu_i over the Avoid
     components i (8-connected), nu_i the distance to component i floored at `floor_mm`."""
+    from scipy import ndimage as ndi  # here: the default (sting) method does not need scipy.ndimage
+
     labels, n = ndi.label(avoid, structure=np.ones((3, 3)))
     total = np.zeros(avoid.shape)
     for i in range(1, n + 1):

@@ -1,10 +1,10 @@
 """Configuration space and the clearance (distance-to-Avoid) field.
 
 Distance convention: the distance of a world point to Avoid is the Euclidean distance to the
-*centre* of the nearest Avoid pixel. It is exact at pixel centres (scipy's exact EDT) and
-bilinearly interpolated between them, which is exact along a straight Avoid edge and, near an
-isolated Avoid pixel at distance d, errs by at most h²/(8 (d - 0.71 h)) (h = mm_per_px): 0.03 mm
-at d = 4 mm, h = 1 mm.
+*centre* of the nearest Avoid pixel. It is exact at pixel centres (an exact Euclidean distance
+transform: OpenCV's in 2-D, scipy's in 3-D) and bilinearly interpolated between them, which is
+exact along a straight Avoid edge and, near an isolated Avoid pixel at distance d, errs by at
+most h²/(8 (d - 0.71 h)) (h = mm_per_px): 0.03 mm at d = 4 mm, h = 1 mm.
 A point is safe when that distance is at least the required clearance D_c. The configuration
 space is Avoid dilated by D_c: exactly the pixels whose centre is closer than D_c to an Avoid
 centre (an OpenCV dilation with a disk; tests check it against the EDT threshold).
@@ -17,12 +17,13 @@ from functools import cached_property
 
 import cv2
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from planner.errors import InputError
 from planner.frame import Grid, bilinear_cells
 from planner.limits import MAX_CLEARANCE_PX
 from planner.riskmap import RiskMap
+
+EXACT_FLOAT32_EDT_PX = 2048.0  # OpenCV's float32 distance d gives round(d^2) exactly while d^2 < 2^22
 
 
 @dataclass(frozen=True)
@@ -74,9 +75,28 @@ def distance_fields(avoid: np.ndarray, sampling_mm, no_avoid_mm: float) -> tuple
     if not avoid.any():
         distance = np.full(avoid.shape, float(no_avoid_mm))
         return distance, distance.copy()
-    distance = distance_transform_edt(~avoid, sampling=sampling_mm)
-    depth = distance_transform_edt(avoid, sampling=sampling_mm) if (~avoid).any() else np.zeros(avoid.shape)
+    distance = exact_edt(~avoid, sampling_mm)
+    depth = exact_edt(avoid, sampling_mm) if (~avoid).any() else np.zeros(avoid.shape)
     return distance, distance - depth
+
+
+def exact_edt(mask: np.ndarray, sampling_mm) -> np.ndarray:
+    """Euclidean distance [mm] from every True cell centre of an n-D `mask` to the nearest False
+    one (0 on False cells), cell sizes `sampling_mm` (a number, or one per axis).
+
+    A 2-D mask with square cells goes through OpenCV's exact transform (DIST_MASK_PRECISE),
+    without importing scipy.ndimage (0.2 s of the command line's start-up). It returns float32,
+    whose square rounds to the exact integer squared pixel distance below 2048 px; the distance
+    is then sqrt of that integer, as scipy's (to the last bit at 1 mm per pixel; tests compare).
+    Anything else, or a 2-D mask with a distance of 2048 px or more, goes to scipy's EDT."""
+    if mask.ndim == 2 and np.ndim(sampling_mm) == 0:
+        d32 = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        if d32.max() < EXACT_FLOAT32_EDT_PX:
+            d_px = np.sqrt(np.rint(np.square(d32, dtype=np.float64)))
+            return d_px if sampling_mm == 1 else d_px * float(sampling_mm)
+    from scipy.ndimage import distance_transform_edt  # 3-D volumes, huge 2-D maps
+
+    return distance_transform_edt(mask, sampling=sampling_mm)
 
 
 def configuration_space(avoid: np.ndarray, clearance_mm: float, mm_per_px: float) -> np.ndarray:

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from planner.cspace import disk_kernel
 from planner.errors import InputError
@@ -87,7 +86,7 @@ def brain_outline(ws: Workspace, x: float, y: float, closing_mm: float = OUTLINE
     avoid = riskmap.avoid
     if avoid[row, col]:
         raise InputError(f"entry ({x:g}, {y:g}) mm is in Avoid, outside every brain outline")
-    labels, _ = ndimage.label(~avoid)  # 4-connected non-Avoid components
+    _, labels = cv2.connectedComponents((~avoid).astype(np.uint8), connectivity=4)  # non-Avoid components
     region = labels == labels[row, col]
     if region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any() or not avoid.any():
         raise InputError(f"entry ({x:g}, {y:g}) mm is outside every brain outline: its non-Avoid region "
@@ -105,7 +104,7 @@ def brain_outline(ws: Workspace, x: float, y: float, closing_mm: float = OUTLINE
     # Uniform in arc length, smoothed periodically, then resampled finely by its own arc length.
     coarse = _resample_closed(np.column_stack([px, py]), 0.25 * h)
     sigma = OUTLINE_SMOOTHING_MM / (0.25 * h)
-    smooth = np.column_stack([ndimage.gaussian_filter1d(coarse[:, k], sigma, mode="wrap") for k in (0, 1)])
+    smooth = np.column_stack([periodic_gaussian(coarse[:, k], sigma) for k in (0, 1)])
     points = _resample_closed(smooth, OUTLINE_SPACING_MM)
     area = 0.5 * np.sum(points[:, 0] * np.roll(points[:, 1], -1) - np.roll(points[:, 0], -1) * points[:, 1])
     if area < 0:
@@ -116,6 +115,22 @@ def brain_outline(ws: Workspace, x: float, y: float, closing_mm: float = OUTLINE
     normals = np.column_stack([-tangent[:, 1], tangent[:, 0]])
     s = np.arange(len(points)) * (length / len(points))
     return Outline(points, normals, s, length)
+
+
+def periodic_gaussian(values: np.ndarray, sigma: float) -> np.ndarray:
+    """`values` of a closed curve (1-D, periodic) smoothed by a Gaussian of std `sigma` samples,
+    truncated at 4 sigma: scipy.ndimage.gaussian_filter1d(values, sigma, mode="wrap") to the last
+    bit (its kernel, and its sum from the outermost pair of neighbours inwards; a test checks it),
+    without importing scipy.ndimage (0.2 s of the command line's start-up)."""
+    radius = int(4.0 * float(sigma) + 0.5)
+    k = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 / (sigma * sigma) * k**2)
+    kernel = kernel / kernel.sum()
+    i = np.arange(len(values))
+    out = values * kernel[radius]
+    for j in range(radius, 0, -1):
+        out += (values.take(i - j, mode="wrap") + values.take(i + j, mode="wrap")) * kernel[radius - j]
+    return out
 
 
 def _resample_closed(points: np.ndarray, spacing: float) -> np.ndarray:

@@ -10,7 +10,6 @@ centre is at ((c + 0.5)*mm_per_px, (H - r - 0.5)*mm_per_px).
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import map_coordinates
 
 
 @dataclass(frozen=True)
@@ -53,9 +52,7 @@ class Grid:
         x, y = np.asarray(x, float), np.asarray(y, float)
         col = x / self.mm_per_px - 0.5
         row = self.shape[0] - 0.5 - y / self.mm_per_px
-        coords = np.stack([row.ravel(), col.ravel()])
-        values = map_coordinates(field, coords, order=1, mode="nearest")
-        return values.reshape(x.shape)
+        return np.asarray(interpolate_linear(field, row, col))
 
     def bilinear_with_gradient(self, field: np.ndarray, x, y):
         """Bilinear interpolant of a per-pixel-centre `field` at world (x, y) [mm] and its exact
@@ -89,3 +86,20 @@ def bilinear_cells(field: np.ndarray) -> np.ndarray:
     fu along columns and fv along rows, both 0..1 from the cell's top-left centre."""
     f00, f01, f10, f11 = field[:-1, :-1], field[:-1, 1:], field[1:, :-1], field[1:, 1:]
     return np.stack([f00, f01 - f00, f10 - f00, f11 - f10 - f01 + f00], axis=-1)  # contiguous
+
+
+def interpolate_linear(field: np.ndarray, row, col) -> np.ndarray:
+    """Linear interpolation of a 2-D `field` at fractional (row, col) indices, the edge cells
+    repeated beyond it: numerically the same as scipy.ndimage.map_coordinates(field, [row, col],
+    order=1, mode="nearest"), to the last bit (the same weights, products and sum order; a test
+    checks it), without importing scipy.ndimage (0.2 s of the command line's start-up)."""
+    rows, cols = field.shape
+    with np.errstate(invalid="ignore"):  # NaN or infinite coordinates give NaN, as scipy's do
+        r0, c0 = np.floor(row), np.floor(col)
+        wr0, wc0 = 1.0 - (row - r0), 1.0 - (col - c0)
+        wr1, wc1 = 1.0 - wr0, 1.0 - wc0  # scipy's spline weights: the last is 1 minus the others
+        r0, c0 = r0.astype(np.intp), c0.astype(np.intp)
+    r1, c1 = np.clip(r0 + 1, 0, rows - 1) * cols, np.clip(c0 + 1, 0, cols - 1)
+    r0, c0 = np.clip(r0, 0, rows - 1) * cols, np.clip(c0, 0, cols - 1)
+    f = field.ravel()
+    return (f[r0 + c0] * wr0 * wc0 + f[r0 + c1] * wr0 * wc1) + f[r1 + c0] * wr1 * wc0 + f[r1 + c1] * wr1 * wc1

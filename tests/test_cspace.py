@@ -63,3 +63,43 @@ def test_probe_clearance_is_radius_plus_control_error():
     probe = load_probe(DEFAULT_PROBE)
     assert probe.clearance_mm == 4.0
     assert probe.k_offset_per_mm2 * probe.offset_max_mm == pytest.approx(probe.kappa_max_per_mm)
+
+
+def _scipy_edt(mask, sampling):
+    from scipy.ndimage import distance_transform_edt
+
+    return distance_transform_edt(mask, sampling=sampling)
+
+
+def test_opencv_edt_is_scipys_exact_edt_to_the_last_bit_on_the_bundled_map():
+    from planner.bundled import DEFAULT_MAP
+    from planner.cspace import exact_edt
+    from planner.riskmap import load_riskmap
+
+    avoid = load_riskmap(DEFAULT_MAP).avoid
+    for mask in (~avoid, avoid):
+        assert np.array_equal(exact_edt(mask, 1.0), _scipy_edt(mask, 1.0))
+
+
+@pytest.mark.parametrize("shape, fraction, mm", [((90, 120), 0.002, 1.0), ((600, 500), 0.0005, 1.0),
+                                                 ((300, 200), 0.001, 0.5), ((200, 300), 0.001, 2.0)])
+def test_opencv_edt_equals_scipys_on_random_masks(shape, fraction, mm):
+    from planner.cspace import exact_edt
+
+    mask = np.random.default_rng(3).random(shape) >= fraction  # True = far from the sparse False cells
+    ours, ref = exact_edt(mask, mm), _scipy_edt(mask, mm)
+    assert ref.max() > 20 * mm  # long distances, not only neighbours
+    if mm == 1.0:
+        assert np.array_equal(ours, ref)
+    else:  # sqrt(n) h against scipy's sqrt((dr h)^2 + (dc h)^2): round-off only
+        assert np.allclose(ours, ref, rtol=1e-15, atol=0)
+
+
+def test_edt_beyond_float32_exactness_goes_to_scipy():
+    from planner.cspace import EXACT_FLOAT32_EDT_PX, exact_edt
+
+    mask = np.ones((3, 2300), bool)
+    mask[1, 0] = False
+    ours = exact_edt(mask, 1.0)
+    assert ours.max() > EXACT_FLOAT32_EDT_PX
+    assert np.array_equal(ours, _scipy_edt(mask, 1.0))

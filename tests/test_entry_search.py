@@ -185,3 +185,13 @@ def test_bad_entry_search_input_one_line_exit_2_and_no_files(tmp_path, extra, wo
     proc = run_in_process("plan", "--scenario", DEFAULT, "--out", out, *extra)
     assert_one_line_error(proc, words)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("n, sigma", [(2400, 20.0), (300, 20.0), (50, 20.0), (1000, 7.3)])
+def test_outline_smoothing_is_scipys_periodic_gaussian_to_the_last_bit(n, sigma):
+    from scipy.ndimage import gaussian_filter1d
+
+    from planner.entry import periodic_gaussian
+
+    values = 100 + 3 * np.cumsum(np.random.default_rng(n).normal(size=n))
+    assert np.array_equal(periodic_gaussian(values, sigma), gaussian_filter1d(values, sigma, mode="wrap"))

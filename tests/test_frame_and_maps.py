@@ -100,3 +100,28 @@ def test_bundled_default_map_has_all_six_levels():
     assert set(np.unique(m.levels)) == {0, 51, 102, 153, 204, 255}
     assert "McGill" in m.provenance
     assert isinstance(m, RiskMap)
+
+
+def test_bilinear_sampling_is_scipys_map_coordinates_to_the_last_bit():
+    from scipy.ndimage import map_coordinates
+
+    from planner.frame import interpolate_linear
+
+    rng = np.random.default_rng(0)
+    field = rng.normal(size=(40, 60)) * 50
+    row, col = rng.uniform(-3, 43, 20000), rng.uniform(-3, 63, 20000)  # beyond the edges too
+    row[:500] = np.round(row[:500])  # exactly on pixel rows, and the last one
+    col[500:1000] = np.round(col[500:1000] * 4) / 4
+    row[1000], col[1001], row[1002], row[1003], col[1003] = np.nan, np.inf, -np.inf, 39.0, 59.0
+    ours = interpolate_linear(field, row, col)
+    ref = map_coordinates(field, np.stack([row, col]), order=1, mode="nearest")
+    assert np.array_equal(ours.view(np.int64), ref.view(np.int64))  # NaN where scipy gives NaN
+
+
+def test_sample_bilinear_holds_the_edge_value_and_is_exact_at_centres():
+    grid = Grid((4, 5), mm_per_px=2.0)
+    field = np.arange(20, dtype=float).reshape(4, 5)
+    x, y = grid.pixel_centre(*np.mgrid[0:4, 0:5])
+    assert np.array_equal(grid.sample_bilinear(field, x, y), field)
+    assert grid.sample_bilinear(field, -5.0, 100.0) == field[0, 0]  # top-left, beyond the map
+    assert grid.sample_bilinear(field, 2.0, 6.0) == pytest.approx(np.mean(field[:2, :2]))

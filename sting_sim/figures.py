@@ -2,12 +2,16 @@
 tracking.png, montecarlo.png. Saved atomically, each drawn once (a fixed layout, no "tight"
 bounding box, which draws the figure twice)."""
 
-import io
+import struct
+import zlib
 from functools import lru_cache
 
+import cv2
+import matplotlib
 import numpy as np
 from matplotlib import font_manager, ft2font
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
@@ -16,6 +20,7 @@ from planner.names import FEASIBLE, STATUSES
 
 STATUS_COLOURS = dict(zip(STATUSES, ["#2ca02c", "#ff7f0e", "#e6c300", "#d62728", "#7f7f7f"]))
 SELECTED_COLOUR = "#00e5ff"
+PNG_DPI = 110
 
 
 def new_figure(rows: int, cols: int, figsize, margins: dict | None = None, **subplot_kw):
@@ -42,13 +47,34 @@ def drawable(text: str) -> str:
 
 
 def save_figure(fig, path, run_id: str | None = None) -> None:
-    """Save as PNG atomically; `run_id` goes into the PNG's Description text (to tell which
-    command drew it)."""
-    buf = io.BytesIO()
-    metadata = {"Description": f"sting-sim run {run_id}"} if run_id else None
-    fig.savefig(buf, format="png", dpi=110, metadata=metadata,
-                pil_kwargs={"compress_level": 1})  # level 6 triples the save time
-    atomic_write_bytes(path, buf.getvalue())
+    """Draw once at PNG_DPI and save as an 8-bit RGB PNG atomically; `run_id` goes into the PNG's
+    Description text (to tell which command drew it). OpenCV encodes it (zlib level 1) in about
+    a third of the time matplotlib's savefig takes through Pillow with an alpha channel, which is
+    opaque white here anyway."""
+    fig.set_dpi(PNG_DPI)
+    fig.canvas.draw()
+    bgr = cv2.cvtColor(np.asarray(fig.canvas.buffer_rgba()), cv2.COLOR_RGBA2BGR)
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode {path} as PNG")
+    text = {"Software": f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/"}
+    if run_id:
+        text["Description"] = f"sting-sim run {run_id}"
+    atomic_write_bytes(path, png_with_metadata(png.tobytes(), text, PNG_DPI))
+
+
+def png_with_metadata(png: bytes, text: dict, dpi: float) -> bytes:
+    """`png` with a pHYs chunk (`dpi`) and one tEXt chunk per `text` item (Latin-1 key and value)
+    inserted after its IHDR chunk, as matplotlib's savefig writes them."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    px_per_m = round(dpi / 0.0254)
+    extra = chunk(b"pHYs", struct.pack(">IIB", px_per_m, px_per_m, 1))
+    extra += b"".join(chunk(b"tEXt", k.encode("latin-1") + b"\0" + v.encode("latin-1", "replace"))
+                      for k, v in text.items())
+    end_of_ihdr = 8 + 4 + 4 + 13 + 4  # signature, then IHDR's length, type, 13 data bytes and CRC
+    return png[:end_of_ihdr] + extra + png[end_of_ihdr:]
 
 
 def draw_levels(ax, levels, extent, origin: str = "upper") -> None:
@@ -73,28 +99,43 @@ def draw_map(ax, riskmap, field_, window=None) -> None:
     ax.set_aspect("equal")
 
 
-def _window(result, margin=20.0, entries=()):
+def _window(result, margin=20.0, entries=(), samples=None):
+    """(x0, x1, y0, y1) [mm]: a square around entry, target, `entries` and every candidate's
+    `samples` (default: sampled every 2 mm), with `margin`."""
+    samples = candidate_samples(result, 2.0) if samples is None else samples
     xs, ys = [result.query.start[0], result.query.target[0]], [result.query.start[1], result.query.target[1]]
     xs += [e.x for e in entries]
     ys += [e.y for e in entries]
-    for c in result.candidates:
-        if c.path is not None:
-            smp = c.path.sample(2.0)
-            xs += [smp.x.min(), smp.x.max()]
-            ys += [smp.y.min(), smp.y.max()]
+    for smp in samples.values():
+        xs += [smp.x.min(), smp.x.max()]
+        ys += [smp.y.min(), smp.y.max()]
     x0, x1, y0, y1 = min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin
     half = max(x1 - x0, y1 - y0) / 2
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     return cx - half, cx + half, cy - half, cy + half
 
 
-def draw_candidates(ax, result, bold_selected=True) -> None:
+def candidate_samples(result, ds: float = 1.0) -> dict:
+    """{candidate index: PathSamples every <= `ds` mm} of the candidates that have a path, sampled
+    once for every panel that draws them."""
+    return {i: c.path.sample(ds) for i, c in enumerate(result.candidates) if c.path is not None}
+
+
+def _status_lines(result, samples, xy, lw=0.8, alpha=0.75, feasible_on_top=True):
+    """One LineCollection (one draw call, not one Line2D per candidate) of every sampled candidate
+    coloured by status, in candidate order or with the feasible ones last (on top); `xy(smp)` ->
+    (u, v) picks the coordinates."""
+    order = sorted(samples, key=lambda i: result.candidates[i].status == FEASIBLE) if feasible_on_top else samples
+    lines = [np.column_stack(xy(samples[i])) for i in order]
+    colours = [STATUS_COLOURS[result.candidates[i].status] for i in order]
+    return LineCollection(lines, colors=colours, linewidths=lw, alpha=alpha)
+
+
+def draw_candidates(ax, result, bold_selected=True, samples=None) -> None:
     """Every candidate coloured by status (feasible ones drawn last, on top), the selected one
-    bold, start and target marked."""
-    for c in sorted(result.candidates, key=lambda c: c.status == FEASIBLE):
-        if c.path is not None:
-            smp = c.path.sample(1.0)
-            ax.plot(smp.x, smp.y, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.75)
+    bold, start and target marked; `samples` as from candidate_samples (default: every 1 mm)."""
+    samples = candidate_samples(result) if samples is None else samples
+    ax.add_collection(_status_lines(result, samples, lambda smp: (smp.x, smp.y)), autolim=False)
     chosen = result.selected_candidate
     if chosen is not None and bold_selected:
         smp = chosen.path.sample(0.5)
@@ -143,28 +184,33 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None, run_id: s
     entry's) the entry points are drawn too, coloured by their best cost."""
     fig, (ax_map, ax_k) = new_figure(1, 2, (13, 6), dict(left=0.06, right=0.98, bottom=0.09, top=0.94, wspace=0.15),
                                      gridspec_kw={"width_ratios": [1.1, 1]})
-    draw_map(ax_map, riskmap, field_, _window(result, entries=entries or ()))
-    draw_candidates(ax_map, result)
+    samples = candidate_samples(result)
+    draw_map(ax_map, riskmap, field_, _window(result, entries=entries or (), samples=samples))
+    draw_candidates(ax_map, result, samples=samples)
     _legend(ax_map, result, draw_entries(ax_map, entries) if entries else ())
-    ax_map.set_title(drawable(title) or "candidates and selected path")
+    _title(ax_map, drawable(title) or "candidates and selected path")
     kmax = result.query.kappa_max
-    for c in result.candidates:
-        if c.path is not None:
-            smp = c.path.sample(1.0)
-            ax_k.plot(smp.s, smp.kappa, color=STATUS_COLOURS[c.status], lw=0.8, alpha=0.7)
+    ax_k.add_collection(_status_lines(result, samples, lambda smp: (smp.s, smp.kappa), alpha=0.7, feasible_on_top=False))
     chosen = result.selected_candidate
     if chosen is not None:
         smp = chosen.path.sample(0.5)
         ax_k.plot(smp.s, smp.kappa, color="black", lw=2.2, label=f"selected (order {chosen.order})")
     ax_k.axhline(kmax, color="k", ls="--", lw=1)
     ax_k.axhline(-kmax, color="k", ls="--", lw=1, label="±kappa_max")
+    ax_k.autoscale_view()
     ax_k.set_ylim(-2.2 * kmax, 2.2 * kmax)
     ax_k.set_xlabel("arc length s [mm]")
     ax_k.set_ylabel("curvature kappa [1/mm]")
-    ax_k.set_title("curvature along each candidate")
+    _title(ax_k, "curvature along each candidate")
     ax_k.legend(loc="lower left", fontsize=8)
     ax_k.grid(alpha=0.3)
     save_figure(fig, path, run_id)
+
+
+def _title(ax, text: str, **kwargs) -> None:
+    """An axes title at a fixed height: nothing is drawn above these axes, and matplotlib would
+    otherwise measure every tick label to place it (a tenth of plan.png's drawing time)."""
+    ax.set_title(text, y=1.0, **kwargs)
 
 
 def weights_figure(results, riskmap, field_, path) -> None:

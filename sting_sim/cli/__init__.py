@@ -5,7 +5,6 @@ import importlib
 import os
 import re
 import sys
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from controllers.laws import DEFAULT_LAW, LAWS
@@ -30,10 +29,23 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version  # here: 15-25 ms that only --version needs
+
     try:
         return version("sting-sim")
     except PackageNotFoundError:  # running from a checkout that was never installed
         return "unknown"
+
+
+class _VersionAction(argparse.Action):
+    """--version, which looks the installed version up only when it is asked for."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, help="show the version and exit"):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"sting-sim {_version()}")
+        parser.exit()
 
 
 def _deferred(module: str, function: str):
@@ -73,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
         "bottom-left corner, x right, y up, heading counter-clockwise from +x."))
-    parser.add_argument("--version", action="version", version=f"sting-sim {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("spiral", help="solve a cubic curvature spiral between two postures",

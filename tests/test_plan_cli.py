@@ -67,6 +67,66 @@ def test_plan_json_contract_fields_and_sampled_path(default_plan):
     assert (out / "plan.png").stat().st_size > 20_000
 
 
+def test_plan_png_shows_the_selected_path_and_records_the_run(default_plan):
+    from PIL import Image
+
+    proc, out = default_plan
+    plan = json.loads((out / "plan.json").read_text())
+    png = Image.open(out / "plan.png")
+    assert png.size == (1430, 660) and png.mode == "RGB"
+    assert png.info["Description"] == f"sting-sim run {plan['run_id']}"
+    assert png.info["dpi"] == pytest.approx((110, 110), abs=0.01)
+    rgb = np.asarray(png)
+    cyan = np.all(rgb == (0, 229, 255), axis=2)  # figures.SELECTED_COLOUR, drawn opaque
+    assert cyan[:, : rgb.shape[1] // 2].sum() > 300  # along the selected path on the map
+    assert cyan[:, rgb.shape[1] // 2 :].sum() == 0  # the curvature panel draws it in black
+
+
+def test_plan_png_pixels_are_matplotlibs_savefig(tmp_path):
+    """figures.save_figure encodes the Agg canvas itself (RGB, OpenCV): the same pixels as
+    matplotlib's own savefig at the same dpi."""
+    import io
+
+    from PIL import Image
+
+    from planner.workspace import Workspace, plan
+    from sting_sim import figures
+
+    ws = Workspace.from_scenario("default")
+    result = plan(ws.query(thetas=(-1.62, -1.60, -1.58)), ws)
+
+    def drawn():
+        fig, ax = figures.new_figure(1, 1, (5, 4), dict(left=0.12, right=0.97, bottom=0.12, top=0.92))
+        figures.draw_map(ax, ws.riskmap, ws.field, figures._window(result))
+        figures.draw_candidates(ax, result)
+        figures._legend(ax, result)
+        return fig
+
+    figures.save_figure(drawn(), tmp_path / "ours.png", run_id="r1")
+    buf = io.BytesIO()
+    drawn().savefig(buf, format="png", dpi=figures.PNG_DPI)
+    ours, theirs = Image.open(tmp_path / "ours.png"), Image.open(buf)
+    assert ours.size == theirs.size == (550, 440)
+    assert np.array_equal(np.asarray(ours), np.asarray(theirs.convert("RGB")))
+    assert ours.info["Description"] == "sting-sim run r1" and ours.info["dpi"] == pytest.approx(theirs.info["dpi"])
+
+
+@pytest.mark.parametrize("optimizer, loads_optimize", [(None, False), ("slsqp", True)])
+def test_plan_command_loads_only_what_it_needs(tmp_path, optimizer, loads_optimize):
+    """The 2-D plan needs neither scipy.ndimage (OpenCV's EDT, numpy sampling) nor pyplot, and
+    scipy.optimize only for the SLSQP reference: each costs 0.1-0.3 s of the command's start."""
+    import subprocess
+    import sys
+
+    argv = ["plan", "--scenario", "default", "--out", str(tmp_path / "o")] + (["--optimizer", optimizer] if optimizer else [])
+    code = ("import sys\nfrom sting_sim.cli import main\nassert main(%r) == 0\n"
+            "print(sorted(m for m in ('scipy.ndimage', 'scipy.optimize', 'matplotlib.pyplot', 'pydrake') "
+            "if m in sys.modules))" % (argv,))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == str(["scipy.optimize"] if loads_optimize else [])
+
+
 def test_paper_query_reports_why_nothing_is_feasible_with_exit_3(cli, tmp_path):
     proc = cli("plan", "--scenario", SCENARIOS / "paper.toml", "--out", tmp_path)
     assert proc.returncode == 3

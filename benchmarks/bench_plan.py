@@ -7,7 +7,7 @@ clearance. Prints tables; not a test.
 
     pip install ompl        # optional, for the external baseline (its nanobind build prints
                             # reference-leak warnings at exit; they are OMPL's, not ours)
-    python benchmarks/bench_plan.py [--repeats N] [--queries N] [--skip-queries]
+    python benchmarks/bench_plan.py [--repeats N] [--queries N] [--skip-queries] [--command-only]
 """
 
 import argparse
@@ -112,16 +112,39 @@ def entry_search_time(ws, query, repeats):
 
 
 def command_wall_time(repeats):
-    """`sting-sim plan --scenario default` from a fresh process, plan.png included."""
+    """`sting-sim plan --scenario default` from a fresh process, plan.png included: min and median
+    wall time over `repeats` runs, then one more run under `python -X importtime` for the share
+    of the start-up spent importing, and the heaviest top-level imports."""
+    command = ["-m", "sting_sim.cli", "plan", "--scenario", "default", "--out"]
     times = []
     with tempfile.TemporaryDirectory() as out:
         for _ in range(repeats):
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", "default", "--out", out],
-                           check=True, capture_output=True)
+            subprocess.run([sys.executable, *command, out], check=True, capture_output=True)
             times.append(time.perf_counter() - t0)
-    print(f"`sting-sim plan --scenario default` from the shell, with plan.png: median "
-          f"{statistics.median(times):.2f} s over {repeats} (goal <= 1.0 s)")
+        t0 = time.perf_counter()
+        traced = subprocess.run([sys.executable, "-X", "importtime", *command, out], check=True, capture_output=True,
+                                text=True)
+        traced_s = time.perf_counter() - t0
+    imports = top_level_imports(traced.stderr)
+    total = sum(imports.values())
+    print(f"`sting-sim plan --scenario default` from the shell, with plan.png: min {min(times):.2f} s, median "
+          f"{statistics.median(times):.2f} s over {repeats} runs (goal <= 1.0 s)")
+    print(f"  imports {total:.2f} s of {traced_s:.2f} s ({100 * total / traced_s:.0f} %) in one run under "
+          f"-X importtime; heaviest: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in
+                                                    sorted(imports.items(), key=lambda kv: -kv[1])[:6]))
+
+
+def top_level_imports(importtime_log: str) -> dict:
+    """{module: cumulative seconds} of the modules `python -X importtime` reports at the top level
+    (imported by the script itself, not by another module), so that they add up to its imports."""
+    seconds = {}
+    for line in importtime_log.splitlines():
+        parts = line.split("|")
+        if len(parts) == 3 and line.startswith("import time:") and parts[2].startswith(" ") \
+                and not parts[2].startswith("  ") and parts[1].strip().isdigit():
+            seconds[parts[2].strip()] = int(parts[1]) * 1e-6
+    return seconds
 
 
 def ompl_baseline(riskmap, query, field_, theta_T, seconds=1.0):
@@ -174,7 +197,11 @@ def main():
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--queries", type=int, default=100)
     parser.add_argument("--skip-queries", action="store_true", help="no randomized set (needs nilearn)")
+    parser.add_argument("--command-only", action="store_true", help="only time `sting-sim plan` from the shell")
     args = parser.parse_args()
+    if args.command_only:
+        command_wall_time(args.repeats)
+        return
     ws = Workspace.from_scenario(SCENARIOS[0])
     query = ws.query()
     total, stages, result = stage_times(ws, query, args.repeats)

@@ -214,11 +214,13 @@ def _title(ax, text: str, **kwargs) -> None:
 
 
 def weights_figure(results, riskmap, field_, path) -> None:
-    """The paper's Fig. 6: the selected path under three weightings, side by side."""
+    """The paper's Fig. 6: the selected path under three weightings, side by side (`results`:
+    (label, PlanResult) pairs of one fan re-selected, so that they share its candidates' paths)."""
     fig, axes = new_figure(1, len(results), (5.2 * len(results), 5.4))
+    samples = candidate_samples(results[0][1])  # the variants re-select one fan: the same paths
     for ax, (label, result) in zip(np.atleast_1d(axes), results):
-        draw_map(ax, riskmap, field_, _window(result))
-        draw_candidates(ax, result)
+        draw_map(ax, riskmap, field_, _window(result, samples=samples))
+        draw_candidates(ax, result, samples=samples)
         chosen = result.selected_candidate
         detail = "none feasible" if chosen is None else (
             f"L {chosen.length:.1f} mm, clearance {chosen.min_clearance_mm:.1f} mm, risk {chosen.risk:.1f}")

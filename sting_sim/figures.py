@@ -21,6 +21,8 @@ from planner.names import FEASIBLE, STATUSES
 STATUS_COLOURS = dict(zip(STATUSES, ["#2ca02c", "#ff7f0e", "#e6c300", "#d62728", "#7f7f7f"]))
 SELECTED_COLOUR = "#00e5ff"
 PNG_DPI = 110
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 2] + (  # the filter option is OpenCV >= 4.11's
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE] if hasattr(cv2, "IMWRITE_PNG_FILTER") else [])
 
 
 def new_figure(rows: int, cols: int, figsize, margins: dict | None = None, **subplot_kw):
@@ -48,13 +50,13 @@ def drawable(text: str) -> str:
 
 def save_figure(fig, path, run_id: str | None = None) -> None:
     """Draw once at PNG_DPI and save as an 8-bit RGB PNG atomically; `run_id` goes into the PNG's
-    Description text (to tell which command drew it). OpenCV encodes it (zlib level 1) in about
-    a third of the time matplotlib's savefig takes through Pillow with an alpha channel, which is
-    opaque white here anyway."""
+    Description text (to tell which command drew it). OpenCV encodes it (zlib level 2, rows
+    unfiltered, which suits a plot's flat areas) in about a fifth of the time matplotlib's
+    savefig takes through Pillow with an alpha channel, which is opaque white here anyway."""
     fig.set_dpi(PNG_DPI)
     fig.canvas.draw()
     bgr = cv2.cvtColor(np.asarray(fig.canvas.buffer_rgba()), cv2.COLOR_RGBA2BGR)
-    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, png = cv2.imencode(".png", bgr, PNG_PARAMS)
     if not ok:
         raise RuntimeError(f"OpenCV could not encode {path} as PNG")
     text = {"Software": f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/"}

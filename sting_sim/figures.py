@@ -192,7 +192,8 @@ def plan_figure(result, riskmap, field_, path, title="", entries=None, run_id: s
     _legend(ax_map, result, draw_entries(ax_map, entries) if entries else ())
     _title(ax_map, drawable(title) or "candidates and selected path")
     kmax = result.query.kappa_max
-    ax_k.add_collection(_status_lines(result, samples, lambda smp: (smp.s, smp.kappa), alpha=0.7, feasible_on_top=False))
+    ax_k.add_collection(_status_lines(result, samples, lambda smp: (smp.s, smp.kappa), alpha=0.7,
+                                      feasible_on_top=False))
     chosen = result.selected_candidate
     if chosen is not None:
         smp = chosen.path.sample(0.5)

@@ -426,10 +426,12 @@ def _wait_until_loaded(proc, library: str, timeout_s: float = 60.0) -> None:
 def test_ctrl_c_while_planning_is_one_line_exit_130_and_writes_nothing(tmp_path):
     import signal
 
-    # SLSQP, one run per candidate, plans 200 headings for seconds: the whole batched command now
-    # ends within the half second this waits after OpenCV is loaded
+    # 10,000 cubic candidates plan for about a second and import nothing on the way (the batched
+    # default fan now ends within the half second waited below). A Ctrl-C inside the import of a
+    # compiled module such as scipy.optimize is caught all the same, but CPython run with -m then
+    # ends by SIGINT (returncode -2; a shell shows 130 either way).
     proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", "plan", "--scenario", str(SCENARIO),
-                             "--theta-range=-1.85:-1.05:200", "--optimizer", "slsqp", "--out", str(tmp_path / "o")],
+                             "--theta-range=-1.85:-1.05:10000", "--method", "cubic", "--out", str(tmp_path / "o")],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_until_loaded(proc, "cv2")  # inside the command: planning is under way
     proc.send_signal(signal.SIGINT)

@@ -118,7 +118,8 @@ def test_plan_command_loads_only_what_it_needs(tmp_path, optimizer, loads_optimi
     import subprocess
     import sys
 
-    argv = ["plan", "--scenario", "default", "--out", str(tmp_path / "o")] + (["--optimizer", optimizer] if optimizer else [])
+    argv = ["plan", "--scenario", "default", "--out", str(tmp_path / "o")]
+    argv += ["--optimizer", optimizer] if optimizer else []
     code = ("import sys\nfrom sting_sim.cli import main\nassert main(%r) == 0\n"
             "print(sorted(m for m in ('scipy.ndimage', 'scipy.optimize', 'matplotlib.pyplot', 'pydrake') "
             "if m in sys.modules))" % (argv,))

@@ -7,8 +7,8 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from planner.entry import EntryResult, entry_poses, plan_entries
 from planner.errors import InputError
 from planner.io import Batch, atomic_write_json, check_output_dir, output_batch
 from planner.names import FEASIBLE
@@ -17,6 +17,9 @@ from planner.fan import PlanQuery, PlanResult
 from planner.scenario import linspace_thetas
 from planner.workspace import Workspace, plan
 from sting_sim.cli.args import parse_floats
+
+if TYPE_CHECKING:
+    from planner.entry import EntryResult  # the entry search's module loads only for an entry search
 
 NO_FEASIBLE_EXIT = 3
 
@@ -100,9 +103,11 @@ def entry_search_requested(args) -> bool:
     return True
 
 
-def search_entries(args, ws: Workspace, query: PlanQuery) -> EntryResult:
+def search_entries(args, ws: Workspace, query: PlanQuery) -> "EntryResult":
     """The entry search of the command line: poses along the brain outline through the query's
     start, each planned with the query's fan, one selection over all."""
+    from planner.entry import entry_poses, plan_entries
+
     t0 = time.perf_counter()
     headings = parse_theta_range(args.entry_headings, "--entry-headings") if args.entry_headings is not None else None
     poses = entry_poses(ws, query.start, parse_floats(args.entry_span, 1, "--entry-span")[0],
@@ -112,7 +117,7 @@ def search_entries(args, ws: Workspace, query: PlanQuery) -> EntryResult:
     return replace(found, timings_s={"entry_poses": t_poses, **found.timings_s})
 
 
-def format_entry_table(found: EntryResult) -> str:
+def format_entry_table(found: "EntryResult") -> str:
     lines = [f"{'':2s}{'#':>3s} {'x':>7s} {'y':>7s} {'theta':>7s} {'feasible':>8s} {'best':>6s}  status",
              f"{'':6s}{'[mm]':>7s} {'[mm]':>7s} {'[rad]':>7s}"]
     for i, (e, r) in enumerate(zip(found.entries, found.results)):
@@ -131,7 +136,7 @@ class Planned:
 
     workspace: Workspace
     result: PlanResult
-    entries: EntryResult | None = None
+    entries: "EntryResult | None" = None
 
     def failure_summary(self) -> str:
         return (self.result if self.entries is None else self.entries).failure_summary()

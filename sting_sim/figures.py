@@ -1,6 +1,7 @@
 """Figures (matplotlib's Agg canvas, without pyplot): plan.png, the weights comparison,
 tracking.png, montecarlo.png. Saved atomically, each drawn once (a fixed layout, no "tight"
-bounding box, which draws the figure twice)."""
+bounding box, which draws the figure twice) and encoded by OpenCV; many paths of one kind are one
+LineCollection, not one Line2D each."""
 
 import struct
 import zlib

@@ -5,12 +5,12 @@ projecting the tip onto the path (not from time), searching a window around the 
 so that a path that passes near itself cannot make the projection jump.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from planner.curvature_path import CurvaturePath, polyder, polyval
-from planner.spiral import wrap_angle
+from planner.curvature_path import CurvaturePath, polyder, theta_coeffs
 
 SAMPLE_MM = 0.05  # spacing of the projection samples
 WINDOW_MM = 10.0  # search window around the previous progress
@@ -29,7 +29,11 @@ class FrenetError:
 
 
 class PathReference:
-    """Dense samples of a CurvaturePath, computed once and shared (never copied per step)."""
+    """Dense samples of a CurvaturePath, computed once and shared (never copied per step).
+
+    The per-sample methods (project, point, errors) run every controller period, so they work on
+    Python floats (lists of the samples and of the polynomial coefficients) and the math module:
+    the same operations as the numpy forms, hence the same values, at a fraction of the cost."""
 
     def __init__(self, path: CurvaturePath):
         self.path = path
@@ -38,41 +42,65 @@ class PathReference:
         self.length = path.length
         self._dkappa = polyder(path.coeffs)
         self._tree = None  # built on first use by lateral_errors
+        self._s_list, self._x_list, self._y_list = self.s.tolist(), self.x.tolist(), self.y.tolist()
+        self._spacing = float(self.s[1] - self.s[0])
+        self._theta_c = theta_coeffs(path.start[2], path.coeffs).tolist()
+        self._kappa_c = np.asarray(path.coeffs, float).tolist()
+        self._dkappa_c = self._dkappa.tolist()
+        self._last = None  # (x, y, theta, s_hint, FrenetError) of the last errors() call
+        self._end_state = None
+
+    def end_state(self) -> np.ndarray:
+        """The path's (x, y, theta, kappa) at s = S (CurvaturePath.end_state, computed once)."""
+        if self._end_state is None:
+            self._end_state = self.path.end_state()
+        return self._end_state
 
     def project(self, x: float, y: float, s_hint: float) -> float:
         """Progress s in [0, S] of the point of the path nearest to (x, y), searched within
         WINDOW_MM of s_hint and refined on the nearest segment."""
-        lo = np.searchsorted(self.s, s_hint - WINDOW_MM)
-        hi = np.searchsorted(self.s, s_hint + WINDOW_MM) + 1
+        lo = int(self.s.searchsorted(s_hint - WINDOW_MM))
+        hi = int(self.s.searchsorted(s_hint + WINDOW_MM)) + 1
         d2 = (self.x[lo:hi] - x) ** 2 + (self.y[lo:hi] - y) ** 2
-        i = lo + int(np.argmin(d2))
-        best_s, best_d2 = self.s[i], d2[i - lo]
+        k = int(d2.argmin())
+        i = lo + k
+        best_d2 = float(d2[k])
+        S, X, Y = self._s_list, self._x_list, self._y_list
+        best_s = S[i]
         for j in (i - 1, i):  # the two segments touching sample i
-            if 0 <= j < len(self.s) - 1:
-                dx, dy = self.x[j + 1] - self.x[j], self.y[j + 1] - self.y[j]
-                t = min(max(((x - self.x[j]) * dx + (y - self.y[j]) * dy) / (dx * dx + dy * dy), 0.0), 1.0)
-                px, py = self.x[j] + t * dx, self.y[j] + t * dy
+            if 0 <= j < len(S) - 1:
+                dx, dy = X[j + 1] - X[j], Y[j + 1] - Y[j]
+                t = min(max(((x - X[j]) * dx + (y - Y[j]) * dy) / (dx * dx + dy * dy), 0.0), 1.0)
+                px, py = X[j] + t * dx, Y[j] + t * dy
                 dd = (px - x) ** 2 + (py - y) ** 2
                 if dd < best_d2:
-                    best_d2, best_s = dd, self.s[j] + t * (self.s[j + 1] - self.s[j])
+                    best_d2, best_s = dd, S[j] + t * (S[j + 1] - S[j])
         return float(best_s)
 
     def point(self, s: float) -> tuple[float, float]:
         """(x, y) [mm] of the path at progress s: the nearest sample and a first-order step."""
-        i = min(int(round(s / (self.s[1] - self.s[0]))), len(self.s) - 1)
-        th = self.path.theta(s)
-        return float(self.x[i] + np.cos(th) * (s - self.s[i])), float(self.y[i] + np.sin(th) * (s - self.s[i]))
+        i = min(int(round(s / self._spacing)), len(self._s_list) - 1)
+        th = _horner(self._theta_c, float(s))
+        ds = s - self._s_list[i]
+        return float(self._x_list[i] + math.cos(th) * ds), float(self._y_list[i] + math.sin(th) * ds)
 
     def errors(self, x: float, y: float, theta: float, s_hint: float) -> FrenetError:
-        """Frenet errors of the tip pose (x, y, theta) at its projected progress."""
-        s = self.project(x, y, s_hint)
-        i = min(int(round(s / (self.s[1] - self.s[0]))), len(self.s) - 1)
-        th_ref = self.path.theta(s)
-        px = self.x[i] + np.cos(th_ref) * (s - self.s[i])  # first-order step from the sample
-        py = self.y[i] + np.sin(th_ref) * (s - self.s[i])
-        e_y = -np.sin(th_ref) * (x - px) + np.cos(th_ref) * (y - py)
-        return FrenetError(s, float(e_y), float(wrap_angle(theta - th_ref)), float(self.path.kappa(s)),
-                           float(polyval(self._dkappa, s)))
+        """Frenet errors of the tip pose (x, y, theta) at its projected progress. The last call's
+        answer is kept: the replanner and the controller ask for the same sample in turn."""
+        key = (x, y, theta, s_hint)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        x, y, theta = float(x), float(y), float(theta)
+        s = self.project(x, y, float(s_hint))
+        i = min(int(round(s / self._spacing)), len(self._s_list) - 1)
+        th_ref = _horner(self._theta_c, s)
+        c, sn = math.cos(th_ref), math.sin(th_ref)
+        px = self._x_list[i] + c * (s - self._s_list[i])  # first-order step from the sample
+        py = self._y_list[i] + sn * (s - self._s_list[i])
+        e_y = -sn * (x - px) + c * (y - py)
+        err = FrenetError(s, e_y, _wrap(theta - th_ref), _horner(self._kappa_c, s), _horner(self._dkappa_c, s))
+        self._last = (key, err)
+        return err
 
     def lateral_errors(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Distance [mm] of each point to the path (for scoring a logged run), by
@@ -80,6 +108,20 @@ class PathReference:
         if self._tree is None:
             self._tree = kd_tree(np.column_stack([self.x, self.y]))
         return polyline_distances(self._tree, np.column_stack([np.asarray(x, float), np.asarray(y, float)]))
+
+
+def _horner(coeffs: list[float], s: float) -> float:
+    """sum_i coeffs[i] s^i for one float s (planner.curvature_path.polyval's float branch)."""
+    out = coeffs[-1]
+    for c in coeffs[-2::-1]:
+        out = out * s + c
+    return out
+
+
+def _wrap(a: float) -> float:
+    """One angle [rad] wrapped to (-pi, pi] (planner.spiral.wrap_angle on a float: Python's %
+    on floats is numpy's mod)."""
+    return math.pi - (math.pi - a) % (2 * math.pi)
 
 
 def kd_tree(vertices: np.ndarray):

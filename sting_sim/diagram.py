@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import DiscreteTimeDelay, LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay, LogVectorOutput, VectorLogSink
 
 from controllers.laws import ActuatorModel
 from controllers.reference import PathReference
@@ -57,16 +57,23 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
     """The diagram and named handles. Loggers record at the controller period; the controller
     ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`. With
     `replanning` (a sting_sim.replanning.ReplanSetup whose settings are on), a Replanner feeds
-    the controller its reference from the measured pose, the offset and the progress."""
+    the controller its reference from the measured pose, the offset and the progress.
+
+    The plant's state is split into the true pose and the encoder offset by a Demultiplexer
+    (C++: no Python callback per period); loggers record the state and the command the plant
+    receives ("command"), from which sting_sim.run derives the curvature and the applied rate."""
     builder = DiagramBuilder()
     plant = add_probe(builder, tip)
+    split = builder.AddNamedSystem("state_split", Demultiplexer([3, 1]))
+    builder.Connect(plant.GetOutputPort("state"), split.get_input_port())
+    true_pose, offset = split.get_output_port(0), split.get_output_port(1)
     steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem(
         "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps,
                                              replanning=replanning is not None,
                                              keep_integral=replanning is not None
                                              and replanning.settings.start_from == "reference"))
-    sensor, pose_port = add_sensor(builder, PoseSensor, plant, disturbances, period_s, duration_s)
+    sensor, pose_port = add_sensor(builder, PoseSensor, true_pose, disturbances, period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     replanner = None
     if replanning is not None:
@@ -75,19 +82,21 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         replanner = builder.AddNamedSystem("replanner", Replanner(replanning, reference, actuator.k_offset,
                                                                   actuator.speed, period_s))
         builder.Connect(pose_port, replanner.GetInputPort("tip_pose"))
-        builder.Connect(plant.GetOutputPort("offset"), replanner.GetInputPort("offset"))
+        builder.Connect(offset, replanner.GetInputPort("offset"))
         builder.Connect(controller.GetOutputPort("progress"), replanner.GetInputPort("progress"))
         builder.Connect(replanner.GetOutputPort("reference"), controller.GetInputPort("reference"))
-    connect_actuation(builder, controller, plant, period_s, steps)
-    loggers = add_loggers(builder, plant, pose_port if sensor is not None else None, period_s)
+    command = connect_actuation(builder, controller, plant, period_s, steps, offset)
+    loggers = {"state": LogVectorOutput(plant.GetOutputPort("state"), builder, period_s),
+               "command": LogVectorOutput(command, builder, period_s)}
+    if sensor is not None:
+        loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
     return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
 
 
-def add_sensor(builder: DiagramBuilder, sensor_class, plant, disturbances, period_s: float, duration_s: float):
-    """(sensor, the port the controller reads the pose from): the plant's "tip_pose" through a
-    seeded `sensor_class` (PoseSensor or PoseSensor3D) when the disturbances are noisy, else
-    (None, "tip_pose") itself."""
-    pose_port = plant.GetOutputPort("tip_pose")
+def add_sensor(builder: DiagramBuilder, sensor_class, pose_port, disturbances, period_s: float, duration_s: float):
+    """(sensor, the port the controller reads the pose from): the true pose `pose_port` through
+    a seeded `sensor_class` (PoseSensor or PoseSensor3D) when the disturbances are noisy, else
+    (None, `pose_port`) itself."""
     if not disturbances.noisy:
         return None, pose_port
     sensor = builder.AddNamedSystem("pose_sensor", sensor_class(
@@ -97,16 +106,19 @@ def add_sensor(builder: DiagramBuilder, sensor_class, plant, disturbances, perio
     return sensor, sensor.GetOutputPort("measured_pose")
 
 
-def connect_actuation(builder: DiagramBuilder, controller, plant, period_s: float, steps: int) -> None:
-    """Encoder to controller, and the controller's "offset_rate" to the plant through a delay
-    line of `steps` periods (none for 0), as wide as the command."""
-    builder.Connect(plant.GetOutputPort("offset"), controller.GetInputPort("offset"))
+def connect_actuation(builder: DiagramBuilder, controller, plant, period_s: float, steps: int, offset_port=None):
+    """Encoder to controller (`offset_port`, default the plant's "offset"), and the controller's
+    "offset_rate" to the plant through a delay line of `steps` periods (none for 0), as wide as
+    the command. Returns the port that drives the plant's command input."""
+    builder.Connect(offset_port if offset_port is not None else plant.GetOutputPort("offset"),
+                    controller.GetInputPort("offset"))
     command = controller.GetOutputPort("offset_rate")
     if steps > 0:
         delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(period_s, steps, command.size()))
         builder.Connect(command, delay.get_input_port())
         command = delay.get_output_port()
     builder.Connect(command, plant.GetInputPort("offset_rate_command"))
+    return command
 
 
 def add_loggers(builder: DiagramBuilder, plant, measured_port, period_s: float) -> dict[str, VectorLogSink]:
@@ -164,7 +176,8 @@ def build_closed_loop_3d(reference, law, actuator: ActuatorModel, tip: TipParams
     steps = int(round(disturbances.delay_s / period_s))
     controller = builder.AddNamedSystem("controller", PathTrackingController3D(law, reference, actuator, period_s,
                                                                                bounds_mm, steps))
-    sensor, pose_port = add_sensor(builder, PoseSensor3D, plant, disturbances, period_s, duration_s)
+    sensor, pose_port = add_sensor(builder, PoseSensor3D, plant.GetOutputPort("tip_pose"), disturbances,
+                                   period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     connect_actuation(builder, controller, plant, period_s, steps)
     loggers = add_loggers(builder, plant, pose_port if sensor is not None else None, period_s)

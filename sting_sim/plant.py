@@ -12,11 +12,12 @@ left, so the offset slows exponentially into +-offset_max and never passes it (a
 zero rate would be stepped over by the integrator).
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSystem
 
 ProbeState = namedview("ProbeState", ["x", "y", "theta", "offset"])
 STOP_RATE = 20.0  # [1/s] end-stop: the last 0.1 mm (at 2 mm/s) of travel decays over 0.05 s
@@ -47,17 +48,21 @@ class TipParams:
 
 
 class ProbeTip(LeafSystem):
-    """The STING tip. Ports: input "offset_rate_command"; outputs "state", "tip_pose" (x, y,
-    theta), "offset" (the encoder), "curvature" (the true kappa), "offset_rate" (the applied,
-    saturated rate)."""
+    """The STING tip. Ports: input "offset_rate_command"; outputs "state" (x, y, theta, offset;
+    Drake's own state port, no Python per evaluation), "tip_pose" (x, y, theta), "offset" (the
+    encoder), "curvature" (the true kappa), "offset_rate" (the applied, saturated rate). The
+    closed loop (sting_sim.diagram) splits "state" in C++ rather than evaluating the Python
+    "tip_pose" and "offset" every period, and derives curvature and rate from its logs
+    (curvatures_of, applied_rate)."""
 
     def __init__(self, params: TipParams):
         super().__init__()
         self.params = params
+        self._gain = params.k_offset * (1 + params.gain_error)  # the true offset-to-curvature gain
         self.DeclareContinuousState(4)
         self._command = self.DeclareVectorInputPort("offset_rate_command", 1)
         xc = {self.xc_ticket()}
-        self.DeclareVectorOutputPort("state", 4, self._calc_state, prerequisites_of_calc=xc)
+        self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
         self.DeclareVectorOutputPort("tip_pose", 3, self._calc_pose, prerequisites_of_calc=xc)
         self.DeclareVectorOutputPort("offset", 1, self._calc_offset, prerequisites_of_calc=xc)
         self.DeclareVectorOutputPort("curvature", 1, self._calc_kappa, prerequisites_of_calc=xc)
@@ -68,7 +73,12 @@ class ProbeTip(LeafSystem):
         """True curvature [1/mm] at an offset [mm] (held to the offset range)."""
         p = self.params
         held = min(max(offset, -p.offset_max), p.offset_max)
-        return p.k_offset * (1 + p.gain_error) * held + p.kappa_disturbance
+        return self._gain * held + p.kappa_disturbance
+
+    def curvatures_of(self, offsets: np.ndarray) -> np.ndarray:
+        """curvature_of for an array of offsets [mm] (the same operations, element by element)."""
+        p = self.params
+        return self._gain * np.minimum(np.maximum(offsets, -p.offset_max), p.offset_max) + p.kappa_disturbance
 
     def applied_rate(self, offset: float, command: float) -> float:
         """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
@@ -81,14 +91,12 @@ class ProbeTip(LeafSystem):
         return ProbeState(context.get_continuous_state_vector().CopyToVector())
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        s = self._state(context)
+        # Python floats and the math module (the same values as numpy's): this runs three times a period
+        _, _, theta, offset = context.get_continuous_state_vector().CopyToVector().tolist()
         v = self.params.speed
-        u = self.applied_rate(s.offset, self._command.Eval(context)[0])
+        u = self.applied_rate(offset, self._command.Eval(context)[0])
         derivatives.get_mutable_vector().SetFromVector(
-            [v * np.cos(s.theta), v * np.sin(s.theta), v * self.curvature_of(s.offset), u])
-
-    def _calc_state(self, context, output: BasicVector):
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+            [v * math.cos(theta), v * math.sin(theta), v * self.curvature_of(offset), u])
 
     def _calc_pose(self, context, output: BasicVector):
         output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:3])
@@ -117,13 +125,11 @@ class PoseSensor(LeafSystem):
         self.DeclareVectorInputPort("true_pose", 3)
         self._state = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._sample)
-        self.DeclareVectorOutputPort("measured_pose", 3, self._calc,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self._last_sample = len(self._noise) - 1
+        self.DeclareStateOutputPort("measured_pose", self._state)
 
     def _sample(self, context, discrete_state):
-        k = min(int(round(context.get_time() / self._period)), len(self._noise) - 1)
+        k = min(int(round(context.get_time() / self._period)), self._last_sample)
         pose = self.get_input_port(0).Eval(context) + self._noise[k]
         discrete_state.get_mutable_vector(self._state).SetFromVector(pose)
 
-    def _calc(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state).get_value())

@@ -142,16 +142,23 @@ def _collect(loop, root, reason, wall) -> SimLog:
         replans = loop.replanner.final_state(loop.replanner.GetMyContextFromRoot(root)).records
     measured = log("measured_pose").data().T.copy() if "measured_pose" in loop.loggers else None
     data = state.data()
+    offset = data[3].copy()
     return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
-                  offset=data[3].copy(), offset_rate=_outgoing_rates(loop, root),
-                  kappa=log("curvature").data()[0].copy(), measured=measured, reason=reason, wall_s=wall,
+                  offset=offset, offset_rate=_outgoing_rates(loop, root, offset),
+                  kappa=loop.plant.curvatures_of(offset), measured=measured, reason=reason, wall_s=wall,
                   replans=replans)
 
 
-def _outgoing_rates(loop, root) -> np.ndarray:
+def _outgoing_rates(loop, root, offset: np.ndarray) -> np.ndarray:
     """The applied offset rate [mm/s] over [t_i, t_{i+1}) for each logged t_i. The logger
-    publishes at t_i before the discrete updates at t_i, so it records the rate of the period
-    before; shift by one, and take the last from the final context, which holds the last update."""
-    before = loop.loggers["offset_rate"].FindLog(root).data()[0]
+    publishes at t_i before the discrete updates at t_i, so it records the command of the period
+    before, and the plant's rate at t_i is the saturated rate of that command at the offset of
+    t_i; shift by one, and take the last from the final context, which holds the last update."""
+    commands = log_data(loop.loggers["command"], root)[0].tolist()
+    before = [loop.plant.applied_rate(o, u) for o, u in zip(offset[1:].tolist(), commands[1:])]
     last = loop.plant.GetOutputPort("offset_rate").Eval(loop.plant.GetMyContextFromRoot(root))[0]
-    return np.append(before[1:], last)
+    return np.array(before + [last])
+
+
+def log_data(logger, root) -> np.ndarray:
+    return logger.FindLog(root).data()

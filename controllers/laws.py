@@ -13,6 +13,7 @@ and the true curvature then never exceeds kappa_max. The price is that in the so
 only kappa_max (1 - u)/(1 + u) is reachable; plans must leave that margin (see the README).
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,11 +118,12 @@ class ChainedForm:
         w = self.omega
         kr, dkr, ey, et = err.kappa_ref, err.dkappa_ref, err.e_y, err.e_theta
         one = 1.0 - kr * ey
-        z3 = one * np.tan(et)
+        tan, cos = float(np.tan(et)), math.cos(et)  # on floats (math.cos is numpy's cos; math.tan is not)
+        z3 = one * tan
         w2 = -3 * w * w * ey - 3 * w * z3 - w**3 * state.integral  # per unit of s-progress
         # dz3/ds_path = -(dkr ey + kr tan(et) one) tan(et) + one sec²(et) (kappa one / cos(et) - kr)
-        cos2 = np.cos(et) ** 2
-        kappa = ((w2 + (dkr * ey + kr * np.tan(et) * one) * np.tan(et)) * cos2 / one + kr) * np.cos(et) / one
+        cos2 = cos**2
+        kappa = ((w2 + (dkr * ey + kr * tan * one) * tan) * cos2 / one + kr) * cos / one
         saturated = abs(kappa) >= act.kappa_command_max
         _integrate(state, ey, ds, saturated, limit=act.kappa_command_max / w**3)
         return float(kappa)

@@ -75,9 +75,10 @@ class PathTrackingController(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
 
     def _update(self, context, discrete_state):
-        x, y, theta = self._pose.Eval(context)
-        offset = self._offset.Eval(context)[0]
-        s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value()
+        # Python floats throughout (numpy scalars are slow; the values are the same)
+        x, y, theta = self._pose.Eval(context).tolist()
+        offset = float(self._offset.Eval(context)[0])
+        s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value().tolist()
         reference = self.reference
         if self._reference is not None:
             current = self._reference.Eval(context)

@@ -83,16 +83,19 @@ class Replanner(LeafSystem):
         first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
                                0, setup.settings.every_mm, ())
         self._state = self.DeclareAbstractState(AbstractValue.Make(first))
+        # the current reference again, on its own, so that the output is Drake's state port (no Python call)
+        self._current = self.DeclareAbstractState(AbstractValue.Make(first.current))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareAbstractOutputPort("reference", lambda: AbstractValue.Make(first.current), self._calc_reference,
-                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclareStateOutputPort("reference", self._current)
 
     def _update(self, context, state):
         old = context.get_abstract_state(int(self._state)).get_value()
-        new = self.step(old, context.get_time(), self._pose.Eval(context), self._offset.Eval(context)[0],
-                        self._progress.Eval(context)[0])
+        new = self.step(old, context.get_time(), self._pose.Eval(context), float(self._offset.Eval(context)[0]),
+                        float(self._progress.Eval(context)[0]))
         if new is not old:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
+            if new.current is not old.current:
+                state.get_mutable_abstract_state(int(self._current)).set_value(new.current)
 
     def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float) -> ReplannerState:
         """The state after the sample at time t [s]: observations taken, and a replan if due."""
@@ -105,7 +108,8 @@ class Replanner(LeafSystem):
             k += 1
         new_estimate = k != st.next_observation
         path, reference = st.path, st.current.reference
-        err = reference.errors(float(pose[0]), float(pose[1]), float(pose[2]), float(progress))
+        x, y, theta = pose.tolist()
+        err = reference.errors(x, y, theta, float(progress))
         window = (st.window + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
         estimate = st.estimate
         if new_estimate:
@@ -113,15 +117,15 @@ class Replanner(LeafSystem):
             estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
                                                               setup.motion.length_mm, setup.settings.prior_shift_mm,
                                                               sigma_mm=setup.imaging.sigma_mm))
-        predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))
+        predicted = float(np.hypot(*(reference.end_state()[:2] - np.asarray(estimate))))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
         every = setup.settings.every_mm
         if reason is None:
             next_due = st.next_due_mm
             if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
                 next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
-            return replace(st, estimate=estimate, observations=observations, next_observation=k, window=window,
-                           next_due_mm=next_due)
+            return ReplannerState(st.current, st.theta_T, estimate, observations, k, next_due, st.records, window,
+                                  st.failed_at)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
         on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
         if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
@@ -147,9 +151,6 @@ class Replanner(LeafSystem):
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
                               window, failed_at)
-
-    def _calc_reference(self, context, output):
-        output.set_value(context.get_abstract_state(int(self._state)).get_value().current)
 
     def final_state(self, context) -> ReplannerState:
         """The state in this system's context (after a run: every replan's record)."""

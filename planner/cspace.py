@@ -12,7 +12,7 @@ centre (an OpenCV dilation with a disk; tests check it against the EDT threshold
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import cv2
@@ -51,6 +51,14 @@ class ClearanceField:
     @cached_property
     def _signed_cells(self) -> np.ndarray:
         return bilinear_cells(self.signed_mm)
+
+    def with_clearance(self, clearance_mm: float) -> "ClearanceField":
+        """This field with another required clearance D_c [mm] (dataclasses.replace, `cspace`
+        kept), sharing the coefficient table of signed_with_gradient: an on-line replan asks for
+        its own clearance every time, and the table over the whole map would be built again."""
+        out = replace(self, clearance_mm=clearance_mm)
+        out.__dict__["_signed_cells"] = self._signed_cells  # where cached_property keeps it
+        return out
 
 
 def ball_kernel(radius_px: float, ndim: int) -> np.ndarray:

@@ -220,7 +220,7 @@ def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current
     kappa_max = min(max(world.query.kappa_max, abs(tip[3]) * (1 + 1e-12)), world.kappa_guaranteed)
     query = replace(world.query, start=tip, target=(float(target_xy[0]), float(target_xy[1]), world.query.target[2]),
                     clearance_mm=clearance, kappa_max=kappa_max)
-    field_ = replace(world.field, clearance_mm=clearance)
+    field_ = world.field.with_clearance(clearance)
     thetas = theta_T + np.linspace(-settings.half_width_rad, settings.half_width_rad, settings.headings)
     fractions = (1.0,) + tuple(sorted(settings.partial_fractions, reverse=True))  # _reaimed takes the first feasible
     chosen, fraction = _reaimed(query, thetas, current, s0, world.riskmap, field_, fractions)

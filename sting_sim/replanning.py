@@ -57,6 +57,7 @@ class ReplannerState:
     records: tuple  # one dict per replan (sim.json "replans")
     window: tuple = ()  # (s, e_y, e_theta) of the last tracker samples on the current path
     failed_at: tuple | None = None  # the estimate the full planner last failed for
+    followed: tuple = ()  # (t [s], PathReference) of every replanned path, for scoring
 
     def __copy__(self):
         return self
@@ -125,7 +126,7 @@ class Replanner(LeafSystem):
             if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
                 next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
             return ReplannerState(st.current, st.theta_T, estimate, observations, k, next_due, st.records, window,
-                                  st.failed_at)
+                                  st.failed_at, st.followed)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
         on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
         if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
@@ -141,16 +142,17 @@ class Replanner(LeafSystem):
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
                   "predicted_end_error_mm": predicted}
-        current, theta_T = st.current, st.theta_T
+        current, theta_T, followed = st.current, st.theta_T, st.followed
         if outcome.path is not None:
             window = ()
             current = VersionedReference(PathReference(outcome.path), current.version + 1)
+            followed += ((float(t), current.reference),)
             theta_T = outcome.theta_T
             record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
                           theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
-                              window, failed_at)
+                              window, failed_at, followed)
 
     def final_state(self, context) -> ReplannerState:
         """The state in this system's context (after a run: every replan's record)."""

@@ -50,6 +50,7 @@ class SimLog:
     reason: str
     wall_s: float
     replans: tuple = ()
+    followed: tuple = ()  # (t [s], controllers.reference.PathReference) of each replanned path, as replans
 
 
 def actuator_model(probe: ProbeModel, speed: float) -> ActuatorModel:
@@ -137,16 +138,17 @@ def _collect(loop, root, reason, wall) -> SimLog:
         return loop.loggers[name].FindLog(root)
 
     state = log("state")
-    replans = ()
+    replans, followed = (), ()
     if loop.replanner is not None:
-        replans = loop.replanner.final_state(loop.replanner.GetMyContextFromRoot(root)).records
+        final = loop.replanner.final_state(loop.replanner.GetMyContextFromRoot(root))
+        replans, followed = final.records, final.followed
     measured = log("measured_pose").data().T.copy() if "measured_pose" in loop.loggers else None
     data = state.data()
     offset = data[3].copy()
     return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
                   offset=offset, offset_rate=_outgoing_rates(loop, root, offset),
                   kappa=loop.plant.curvatures_of(offset), measured=measured, reason=reason, wall_s=wall,
-                  replans=replans)
+                  replans=replans, followed=followed)
 
 
 def _outgoing_rates(loop, root, offset: np.ndarray) -> np.ndarray:

@@ -18,12 +18,15 @@ def outside_design_range(gain_error: float, kappa_disturbance: float, probe: Pro
     return abs(gain_error) > probe.gain_uncertainty or kappa_disturbance != 0
 
 
-def reference_segments(reference: PathReference, replans=()) -> list[tuple[float, PathReference]]:
+def reference_segments(reference: PathReference, replans=(), followed=()) -> list[tuple[float, PathReference]]:
     """(t_start [s], reference) of every path followed: the plan from t = 0, then each replanned
-    path (sim.json "replans" records with status "replanned") from its replan time on."""
+    path (sim.json "replans" records with status "replanned") from its replan time on; `followed`
+    (sting_sim.run.SimLog.followed, the same paths as built during the run) saves building them."""
     from planner.curvature_path import CurvaturePath
 
     out = [(float("-inf"), reference)]
+    if followed:
+        return out + list(followed)
     for r in replans:
         if r["status"] == "replanned":
             path = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"], float), float(r["length"]))
@@ -107,7 +110,7 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
     bound_violations counts samples with |kappa| > kappa_max or |offset rate| > its limit. With
     on-line replanning (log.replans), lateral error is to the path followed at each sample, and
     `target` should be the true (moved) target and `target_theta` the last path's arrival heading."""
-    lateral = lateral_errors(log, reference_segments(reference, log.replans))
+    lateral = lateral_errors(log, reference_segments(reference, log.replans, log.followed))
     final_err, k, frac = closest_approach(log, target[:2])
     theta_end = log.theta[k] + frac * (log.theta[min(k + 1, len(log.theta) - 1)] - log.theta[k])
     clearance = float(field_.distance_at(log.x, log.y).min())

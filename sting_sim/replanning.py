@@ -83,11 +83,11 @@ class Replanner(LeafSystem):
         self._progress = self.DeclareVectorInputPort("progress", 1)
         first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
                                0, setup.settings.every_mm, ())
+        # one abstract state: Drake copies each (copy.deepcopy) twice per unrestricted update
         self._state = self.DeclareAbstractState(AbstractValue.Make(first))
-        # the current reference again, on its own, so that the output is Drake's state port (no Python call)
-        self._current = self.DeclareAbstractState(AbstractValue.Make(first.current))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareStateOutputPort("reference", self._current)
+        self.DeclareAbstractOutputPort("reference", lambda: AbstractValue.Make(first.current), self._calc_reference,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def _update(self, context, state):
         old = context.get_abstract_state(int(self._state)).get_value()
@@ -95,8 +95,6 @@ class Replanner(LeafSystem):
                         float(self._progress.Eval(context)[0]))
         if new is not old:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
-            if new.current is not old.current:
-                state.get_mutable_abstract_state(int(self._current)).set_value(new.current)
 
     def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float) -> ReplannerState:
         """The state after the sample at time t [s]: observations taken, and a replan if due."""
@@ -118,7 +116,8 @@ class Replanner(LeafSystem):
             estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
                                                               setup.motion.length_mm, setup.settings.prior_shift_mm,
                                                               sigma_mm=setup.imaging.sigma_mm))
-        predicted = float(np.hypot(*(reference.end_state()[:2] - np.asarray(estimate))))
+        end_x, end_y = reference.end_state()[:2].tolist()
+        predicted = float(np.hypot(end_x - estimate[0], end_y - estimate[1]))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
         every = setup.settings.every_mm
         if reason is None:
@@ -153,6 +152,9 @@ class Replanner(LeafSystem):
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
                               window, failed_at, followed)
+
+    def _calc_reference(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._state)).get_value().current)
 
     def final_state(self, context) -> ReplannerState:
         """The state in this system's context (after a run: every replan's record)."""

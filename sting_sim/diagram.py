@@ -4,13 +4,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import (Demultiplexer, DiscreteTimeDelay, LogVectorOutput, VectorLogSink,
-                                        ZeroOrderHold)
+from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay, LogVectorOutput, VectorLogSink
 
 from controllers.laws import ActuatorModel
 from controllers.reference import PathReference
 from controllers.systems import PathTrackingController, PathTrackingController3D
-from sting_sim.plant import ProbeTip, TipParams, add_pose_sensor
+from sting_sim.plant import PoseSensor, ProbeTip, TipParams
 from sting_sim.plant3d import PoseSensor3D, ProbeTip3D, TipParams3D
 
 
@@ -43,7 +42,7 @@ class ClosedLoop:
     diagram: Diagram
     plant: ProbeTip
     controller: PathTrackingController
-    sensor: ZeroOrderHold | None  # the tracker's sample and hold (sting_sim.plant.add_pose_sensor)
+    sensor: PoseSensor | None
     loggers: dict[str, VectorLogSink]
     replanner: object | None = None  # sting_sim.replanning.Replanner, with on-line replanning
 
@@ -74,11 +73,7 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
                                              replanning=replanning is not None,
                                              keep_integral=replanning is not None
                                              and replanning.settings.start_from == "reference"))
-    sensor, pose_port = None, true_pose
-    if disturbances.noisy:
-        sensor, pose_port = add_pose_sensor(builder, true_pose, period_s, disturbances.noise_mm,
-                                            np.deg2rad(disturbances.noise_deg), disturbances.seed,
-                                            int(duration_s / period_s) + 1)
+    sensor, pose_port = add_sensor(builder, PoseSensor, true_pose, disturbances, period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     replanner = None
     if replanning is not None:
@@ -100,8 +95,8 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
 
 def add_sensor(builder: DiagramBuilder, sensor_class, pose_port, disturbances, period_s: float, duration_s: float):
     """(sensor, the port the controller reads the pose from): the true pose `pose_port` through
-    a seeded `sensor_class` (PoseSensor3D) when the disturbances are noisy, else (None,
-    `pose_port`) itself."""
+    a seeded `sensor_class` (PoseSensor or PoseSensor3D) when the disturbances are noisy, else
+    (None, `pose_port`) itself."""
     if not disturbances.noisy:
         return None, pose_port
     sensor = builder.AddNamedSystem("pose_sensor", sensor_class(

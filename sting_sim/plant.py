@@ -18,8 +18,6 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSystem
-from pydrake.systems.primitives import Adder, TrajectorySource, ZeroOrderHold
-from pydrake.trajectories import PiecewisePolynomial
 
 ProbeState = namedview("ProbeState", ["x", "y", "theta", "offset"])
 STOP_RATE = 20.0  # [1/s] end-stop: the last 0.1 mm (at 2 mm/s) of travel decays over 0.05 s
@@ -33,6 +31,14 @@ def saturated_rate(offset: float, command: float, offset_max: float, offset_rate
     if u > 0:
         return min(u, STOP_RATE * (offset_max - offset))
     return max(u, -STOP_RATE * (offset_max + offset))
+
+
+def saturated_rates(offsets: np.ndarray, commands: np.ndarray, offset_max: float, offset_rate_max: float) -> np.ndarray:
+    """saturated_rate element by element for arrays of offsets [mm] and commanded rates [mm/s]
+    (the same operations, so the same values)."""
+    u = np.minimum(np.maximum(commands, -offset_rate_max), offset_rate_max)
+    return np.where(u > 0, np.minimum(u, STOP_RATE * (offset_max - offsets)),
+                    np.maximum(u, -STOP_RATE * (offset_max + offsets)))
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,10 @@ class ProbeTip(LeafSystem):
         """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
         return saturated_rate(offset, command, self.params.offset_max, self.params.offset_rate_max)
 
+    def applied_rates(self, offsets: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """applied_rate for arrays of offsets [mm] and commands [mm/s] (a logged run)."""
+        return saturated_rates(offsets, commands, self.params.offset_max, self.params.offset_rate_max)
+
     def set_state(self, context, x, y, theta, offset):
         context.SetContinuousState([x, y, theta, offset])
 
@@ -114,24 +124,24 @@ class ProbeTip(LeafSystem):
         output.SetAtIndex(0, self.applied_rate(s.offset, self._command.Eval(context)[0]))
 
 
-def add_pose_sensor(builder, pose_port, period_s: float, noise_mm: float, noise_rad: float, seed: int,
-                    n_samples: int):
-    """Electromagnetic tracking of the true pose `pose_port` (x, y, theta): sampled every
-    `period_s` with seeded Gaussian noise (std `noise_mm` on x and y, `noise_rad` on theta)
-    added. The noise sequence is drawn once from `seed` and sample k (at t_k = k period) gets
-    row min(k, last) of it, so a run is reproducible. Built from Drake's own systems, so no
-    Python runs per sample: the rows held over [(k - 1/2) period, (k + 1/2) period) by a
-    zero-order-hold trajectory, an Adder, and a ZeroOrderHold that samples the sum. Returns the
-    ZeroOrderHold (its discrete state is the measured pose, 0 until the first sample; set it to
-    the start pose) and its output port "measured_pose"."""
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((n_samples + 2, 3)) * [noise_mm, noise_mm, noise_rad]
-    breaks = (np.arange(len(noise) + 1) - 0.5) * period_s
-    rows = PiecewisePolynomial.ZeroOrderHold(breaks, np.vstack([noise, noise[-1:]]).T)
-    source = builder.AddNamedSystem("tracker_noise", TrajectorySource(rows))
-    add = builder.AddNamedSystem("tracker_sum", Adder(2, 3))
-    builder.Connect(pose_port, add.get_input_port(0))
-    builder.Connect(source.get_output_port(), add.get_input_port(1))
-    sample = builder.AddNamedSystem("pose_sensor", ZeroOrderHold(period_s, 3))
-    builder.Connect(add.get_output_port(), sample.get_input_port())
-    return sample, sample.get_output_port()
+class PoseSensor(LeafSystem):
+    """Electromagnetic tracking: samples the true tip pose every `period_s` and adds seeded
+    Gaussian noise (std `noise_mm` on x and y, `noise_rad` on theta). The noise sequence is drawn
+    once from `seed`, indexed by sample number, so a run is reproducible. The output
+    "measured_pose" is Drake's port of the discrete state (no Python per evaluation)."""
+
+    def __init__(self, period_s: float, noise_mm: float, noise_rad: float, seed: int, n_samples: int):
+        super().__init__()
+        rng = np.random.default_rng(seed)
+        self._noise = rng.standard_normal((n_samples + 2, 3)) * [noise_mm, noise_mm, noise_rad]
+        self._last_sample = len(self._noise) - 1
+        self._period = period_s
+        self._true_pose = self.DeclareVectorInputPort("true_pose", 3)
+        self._state = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._sample)
+        self.DeclareStateOutputPort("measured_pose", self._state)
+
+    def _sample(self, context, discrete_state):
+        k = min(int(round(context.get_time() / self._period)), self._last_sample)
+        pose = self._true_pose.Eval(context) + self._noise[k]
+        discrete_state.get_mutable_vector(self._state).SetFromVector(pose)

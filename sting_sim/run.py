@@ -156,11 +156,7 @@ def _outgoing_rates(loop, root, offset: np.ndarray) -> np.ndarray:
     publishes at t_i before the discrete updates at t_i, so it records the command of the period
     before, and the plant's rate at t_i is the saturated rate of that command at the offset of
     t_i; shift by one, and take the last from the final context, which holds the last update."""
-    commands = log_data(loop.loggers["command"], root)[0].tolist()
-    before = [loop.plant.applied_rate(o, u) for o, u in zip(offset[1:].tolist(), commands[1:])]
+    commands = loop.loggers["command"].FindLog(root).data()[0]
+    before = loop.plant.applied_rates(offset[1:], commands[1:])
     last = loop.plant.GetOutputPort("offset_rate").Eval(loop.plant.GetMyContextFromRoot(root))[0]
-    return np.array(before + [last])
-
-
-def log_data(logger, root) -> np.ndarray:
-    return logger.FindLog(root).data()
+    return np.append(before, last)

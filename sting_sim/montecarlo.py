@@ -167,7 +167,6 @@ def _draw_row(task: Task) -> dict:
 
 def _run_task(task: Task) -> dict:
     from controllers.reference import PathReference
-    from planner.curvature_path import CurvaturePath
     from sting_sim.diagram import Disturbances
     from sting_sim.run import RunConfig, simulate
     from sting_sim.scoring import outside_design_range, score
@@ -176,7 +175,8 @@ def _run_task(task: Task) -> dict:
     probe, riskmap, field_ = ws.probe, ws.riskmap, ws.field
     d, sp = task.draw, task.spreads
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
-    path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
+    reference = _plan_reference(task.plan_start, task.plan_coeffs, task.plan_length)
+    path, theta_T = reference.path, task.plan_theta_T
     row = {**_draw_row(task), "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe)}
     if task.oracle_preop:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
@@ -185,10 +185,10 @@ def _run_task(task: Task) -> dict:
             return {**row, "planned": False, "passed": False, "reached_target": False,
                     "end_reason": "no feasible plan to the shifted target"}
         path, theta_T = chosen.path, chosen.theta_T
+        reference = PathReference(path)
     dist = Disturbances(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance,
                         noise_mm=_either(d.noise_mm, sp.noise_mm), noise_deg=_either(d.noise_deg, sp.noise_deg),
                         delay_s=_either(d.delay_s, sp.delay_s), initial_error=d.registration, seed=d.noise_seed)
-    reference = PathReference(path)
     speed = task.speed or probe.speed_mm_s
     config = RunConfig(controller=task.controller, omega=task.omega, speed=speed)
     setup = None
@@ -203,6 +203,16 @@ def _run_task(task: Task) -> dict:
     metrics = score(log, reference, field_, probe, target, theta_T, speed)
     return {**row, **metrics, "wall_s": log.wall_s, "_replan_times_s": [r["plan_time_s"] for r in log.replans],
             "_replan_stages": [r["stage"] if r["status"] == "replanned" else "kept" for r in log.replans]}
+
+
+@lru_cache(maxsize=4)
+def _plan_reference(start: tuple, coeffs: tuple, length: float):
+    """Per-process cache: the pre-operative plan's tracking reference (every run of a study follows
+    the same plan; the reference is read-only, so runs can share it)."""
+    from controllers.reference import PathReference
+    from planner.curvature_path import CurvaturePath
+
+    return PathReference(CurvaturePath(start, np.array(coeffs), length))
 
 
 def _plan_or_none(query, ws):

@@ -124,8 +124,8 @@ class Replanner(LeafSystem):
             next_due = st.next_due_mm
             if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
                 next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
-            return ReplannerState(st.current, st.theta_T, estimate, observations, k, next_due, st.records, window,
-                                  st.failed_at, st.followed)
+            return replace(st, estimate=estimate, observations=observations, next_observation=k, window=window,
+                           next_due_mm=next_due)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
         on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
         if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
@@ -151,7 +151,7 @@ class Replanner(LeafSystem):
                           theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
-                              window, failed_at, followed)
+                              window, failed_at, followed=followed)
 
     def _calc_reference(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().current)

@@ -11,6 +11,7 @@ distributed scheduler (--scheduler); no scheduling of our own.
 
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -144,7 +145,7 @@ def run_task(task: Task) -> dict:
     draws and every sim metric (and, under "_replan_times_s", each replan's time). A run
     that raises (say, a registration error that starts the tip off the map) becomes a failed row
     whose `error` names the exception, so one bad draw never aborts a study."""
-    with threadpool_limits(limits=1):
+    with _single_threaded_blas():
         try:
             return _run_task_3d(task) if isinstance(task, Task3D) else _run_task(task)
         except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
@@ -308,8 +309,34 @@ def _replan_times(times) -> dict | None:
             "max": float(v.max())}
 
 
+_POOL_WORKER = {"is": False, "limited": False}  # this process is a --jobs worker; its BLAS limit is set for good
+
+
+def _single_threaded_blas():
+    """BLAS single-threaded for one run (the module docstring says why). threadpoolctl scans the
+    loaded libraries each time (about 3 ms, 2 % of a run), so a --jobs worker, which runs nothing
+    else, keeps the limit for good once its first run has loaded every library a run uses."""
+    if _POOL_WORKER["limited"]:
+        return contextlib.nullcontext()
+    if not _POOL_WORKER["is"]:
+        return threadpool_limits(limits=1)
+    return _limit_for_good()
+
+
+@contextlib.contextmanager
+def _limit_for_good():
+    with threadpool_limits(limits=1):
+        yield
+    threadpool_limits(limits=1)  # no context: the limit stays
+    _POOL_WORKER["limited"] = True
+
+
 def _ignore_sigint():
+    """The --jobs workers' initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"  # a BLAS first loaded after the limit is set for good (see _single_threaded_blas)
+    _POOL_WORKER["is"] = True
 
 
 def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,

@@ -11,6 +11,7 @@ distributed scheduler (--scheduler); no scheduling of our own.
 
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -144,7 +145,7 @@ def run_task(task: Task) -> dict:
     draws and every sim metric (and, under "_replan_times_s", each replan's time). A run
     that raises (say, a registration error that starts the tip off the map) becomes a failed row
     whose `error` names the exception, so one bad draw never aborts a study."""
-    with threadpool_limits(limits=1):
+    with _single_threaded_blas():
         try:
             return _run_task_3d(task) if isinstance(task, Task3D) else _run_task(task)
         except Exception as exc:  # not KeyboardInterrupt: Ctrl-C still stops the study
@@ -167,7 +168,6 @@ def _draw_row(task: Task) -> dict:
 
 def _run_task(task: Task) -> dict:
     from controllers.reference import PathReference
-    from planner.curvature_path import CurvaturePath
     from sting_sim.diagram import Disturbances
     from sting_sim.run import RunConfig, simulate
     from sting_sim.scoring import outside_design_range, score
@@ -176,7 +176,8 @@ def _run_task(task: Task) -> dict:
     probe, riskmap, field_ = ws.probe, ws.riskmap, ws.field
     d, sp = task.draw, task.spreads
     target = (query.target[0] + d.target_shift[0], query.target[1] + d.target_shift[1])
-    path, theta_T = CurvaturePath(task.plan_start, np.array(task.plan_coeffs), task.plan_length), task.plan_theta_T
+    reference = _plan_reference(task.plan_start, task.plan_coeffs, task.plan_length)
+    path, theta_T = reference.path, task.plan_theta_T
     row = {**_draw_row(task), "outside_design_range": outside_design_range(d.gain_error, d.kappa_disturbance, probe)}
     if task.oracle_preop:
         shifted = replace(query, target=(target[0], target[1], query.target[2]))
@@ -185,10 +186,10 @@ def _run_task(task: Task) -> dict:
             return {**row, "planned": False, "passed": False, "reached_target": False,
                     "end_reason": "no feasible plan to the shifted target"}
         path, theta_T = chosen.path, chosen.theta_T
+        reference = PathReference(path)
     dist = Disturbances(gain_error=d.gain_error, kappa_disturbance=d.kappa_disturbance,
                         noise_mm=_either(d.noise_mm, sp.noise_mm), noise_deg=_either(d.noise_deg, sp.noise_deg),
                         delay_s=_either(d.delay_s, sp.delay_s), initial_error=d.registration, seed=d.noise_seed)
-    reference = PathReference(path)
     speed = task.speed or probe.speed_mm_s
     config = RunConfig(controller=task.controller, omega=task.omega, speed=speed)
     setup = None
@@ -203,6 +204,16 @@ def _run_task(task: Task) -> dict:
     metrics = score(log, reference, field_, probe, target, theta_T, speed)
     return {**row, **metrics, "wall_s": log.wall_s, "_replan_times_s": [r["plan_time_s"] for r in log.replans],
             "_replan_stages": [r["stage"] if r["status"] == "replanned" else "kept" for r in log.replans]}
+
+
+@lru_cache(maxsize=4)
+def _plan_reference(start: tuple, coeffs: tuple, length: float):
+    """Per-process cache: the pre-operative plan's tracking reference (every run of a study follows
+    the same plan; the reference is read-only, so runs can share it)."""
+    from controllers.reference import PathReference
+    from planner.curvature_path import CurvaturePath
+
+    return PathReference(CurvaturePath(start, np.array(coeffs), length))
 
 
 def _plan_or_none(query, ws):
@@ -298,8 +309,34 @@ def _replan_times(times) -> dict | None:
             "max": float(v.max())}
 
 
+_POOL_WORKER = {"is": False, "limited": False}  # this process is a --jobs worker; its BLAS limit is set for good
+
+
+def _single_threaded_blas():
+    """BLAS single-threaded for one run (the module docstring says why). threadpoolctl scans the
+    loaded libraries each time (about 3 ms, 2 % of a run), so a --jobs worker, which runs nothing
+    else, keeps the limit for good once its first run has loaded every library a run uses."""
+    if _POOL_WORKER["limited"]:
+        return contextlib.nullcontext()
+    if not _POOL_WORKER["is"]:
+        return threadpool_limits(limits=1)
+    return _limit_for_good()
+
+
+@contextlib.contextmanager
+def _limit_for_good():
+    with threadpool_limits(limits=1):
+        yield
+    threadpool_limits(limits=1)  # no context: the limit stays
+    _POOL_WORKER["limited"] = True
+
+
 def _ignore_sigint():
+    """The --jobs workers' initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and keeps what finished
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"  # a BLAS first loaded after the limit is set for good (see _single_threaded_blas)
+    _POOL_WORKER["is"] = True
 
 
 def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,

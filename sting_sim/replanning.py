@@ -57,6 +57,7 @@ class ReplannerState:
     records: tuple  # one dict per replan (sim.json "replans")
     window: tuple = ()  # (s, e_y, e_theta) of the last tracker samples on the current path
     failed_at: tuple | None = None  # the estimate the full planner last failed for
+    followed: tuple = ()  # (t [s], PathReference) of every replanned path, for scoring
 
     def __copy__(self):
         return self
@@ -82,6 +83,7 @@ class Replanner(LeafSystem):
         self._progress = self.DeclareVectorInputPort("progress", 1)
         first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
                                0, setup.settings.every_mm, ())
+        # one abstract state: Drake copies each (copy.deepcopy) twice per unrestricted update
         self._state = self.DeclareAbstractState(AbstractValue.Make(first))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         self.DeclareAbstractOutputPort("reference", lambda: AbstractValue.Make(first.current), self._calc_reference,
@@ -89,8 +91,8 @@ class Replanner(LeafSystem):
 
     def _update(self, context, state):
         old = context.get_abstract_state(int(self._state)).get_value()
-        new = self.step(old, context.get_time(), self._pose.Eval(context), self._offset.Eval(context)[0],
-                        self._progress.Eval(context)[0])
+        new = self.step(old, context.get_time(), self._pose.Eval(context), float(self._offset.Eval(context)[0]),
+                        float(self._progress.Eval(context)[0]))
         if new is not old:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
 
@@ -105,7 +107,8 @@ class Replanner(LeafSystem):
             k += 1
         new_estimate = k != st.next_observation
         path, reference = st.path, st.current.reference
-        err = reference.errors(float(pose[0]), float(pose[1]), float(pose[2]), float(progress))
+        x, y, theta = pose.tolist()
+        err = reference.errors(x, y, theta, float(progress))
         window = (st.window + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
         estimate = st.estimate
         if new_estimate:
@@ -113,7 +116,8 @@ class Replanner(LeafSystem):
             estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
                                                               setup.motion.length_mm, setup.settings.prior_shift_mm,
                                                               sigma_mm=setup.imaging.sigma_mm))
-        predicted = float(np.hypot(*(path.end_state()[:2] - np.asarray(estimate))))
+        end_x, end_y = reference.end_state()[:2].tolist()
+        predicted = float(np.hypot(end_x - estimate[0], end_y - estimate[1]))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
         every = setup.settings.every_mm
         if reason is None:
@@ -137,16 +141,17 @@ class Replanner(LeafSystem):
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
                   "predicted_end_error_mm": predicted}
-        current, theta_T = st.current, st.theta_T
+        current, theta_T, followed = st.current, st.theta_T, st.followed
         if outcome.path is not None:
             window = ()
             current = VersionedReference(PathReference(outcome.path), current.version + 1)
+            followed += ((float(t), current.reference),)
             theta_T = outcome.theta_T
             record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
                           theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
-                              window, failed_at)
+                              window, failed_at, followed=followed)
 
     def _calc_reference(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().current)

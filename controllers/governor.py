@@ -20,6 +20,7 @@ the full rate until it is back.
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 from controllers.laws import ActuatorModel, clamp
 
@@ -39,6 +40,16 @@ def latency_periods(delay_steps: int) -> int:
 def offset_clip(act: ActuatorModel) -> float:
     """Largest |offset| [mm] the governor allows: kappa_command_max / k_offset, less CLIP_SLACK."""
     return act.kappa_command_max / act.k_offset * (1.0 - CLIP_SLACK)
+
+
+def tightened(act: ActuatorModel, gain_uncertainty: float | None) -> ActuatorModel:
+    """`act` with its clip covering a gain uncertainty of `gain_uncertainty` where that exceeds the
+    design's (tissue estimated stiffer than the design range, controllers.tissue_gain); `act`
+    itself otherwise (None, NaN or less): the clip can only tighten, so the guarantee for the
+    design range holds whatever the estimate."""
+    if gain_uncertainty is None or not gain_uncertainty > act.gain_uncertainty:
+        return act
+    return replace(act, gain_uncertainty=float(gain_uncertainty))
 
 
 def predicted_offset(offset: float, in_flight: Sequence[float], period_s: float) -> float:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from controllers.governor import governed_rate, governed_rates, latency_periods
+from controllers.governor import governed_rate, governed_rates, latency_periods, tightened
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
 from controllers.laws3d import LawState3D, offset_rates_command
 from controllers.so3 import quat_to_matrix
@@ -22,10 +22,14 @@ END_MARGIN_MM = 1e-6
 @dataclass(frozen=True, eq=False)
 class VersionedReference:
     """A tracking reference and its version number (0 = the pre-operative plan), as passed on an
-    abstract port. Immutable, so Drake's copies of it share the samples instead of copying them."""
+    abstract port, with the gain uncertainty the governor's clip must cover when the tissue is
+    estimated stiffer than the design range (None: the design's; it can only tighten the clip,
+    controllers.governor.tightened). Immutable, so Drake's copies of it share the samples
+    instead of copying them."""
 
     reference: PathReference
     version: int
+    gain_uncertainty: float | None = None
 
     def __copy__(self):
         return self
@@ -63,6 +67,7 @@ class PathTrackingController(LeafSystem):
         self._bounds, self._period = bounds_mm, period_s
         self._latency = latency_periods(delay_steps)
         self._keep_integral = keep_integral
+        self._tight = (None, actuator)  # (gain uncertainty asked for, its actuator model): see _tightened
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._reference = (self.DeclareAbstractInputPort(
@@ -78,18 +83,20 @@ class PathTrackingController(LeafSystem):
         x, y, theta = self._pose.Eval(context)
         offset = self._offset.Eval(context)[0]
         s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value()
-        reference = self.reference
+        reference, act = self.reference, self.actuator
         if self._reference is not None:
             current = self._reference.Eval(context)
             reference = current.reference
             if current.version != version:  # a new path from the measured tip: start it afresh
                 s_prev, version = 0.0, current.version
                 integral = integral if self._keep_integral else 0.0
+            if current.gain_uncertainty is not None:
+                act = self._tightened(current.gain_uncertainty)
         err = reference.errors(x, y, theta, s_prev)
         memory = LawState(s_prev, integral)
-        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
-        rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
-        rate = governed_rate(rate, offset, self.in_flight(issued), self._period, self.actuator)
+        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), act)
+        rate = offset_rate_command(kappa, err.dkappa_ref, offset, act)
+        rate = governed_rate(rate, offset, self.in_flight(issued), self._period, act)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             [err.s, memory.integral, version, *issued[1:], rate])
         if err.s >= reference.length - END_MARGIN_MM:
@@ -97,6 +104,13 @@ class PathTrackingController(LeafSystem):
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)
         return EventStatus.Succeeded()
+
+    def _tightened(self, gain_uncertainty: float) -> ActuatorModel:
+        """The actuator model whose clip covers `gain_uncertainty` (never looser than the design's),
+        kept while the reference asks for the same."""
+        if self._tight[0] != gain_uncertainty:
+            self._tight = (gain_uncertainty, tightened(self.actuator, gain_uncertainty))
+        return self._tight[1]
 
     def in_flight(self, issued) -> list[float]:
         """Of the kept commands (oldest first), those the plant has yet to apply at this sample, in

@@ -147,6 +147,9 @@ class ReplanSettings:
     partial_fractions: tuple[float, ...] = (0.67, 0.33)
     full_planner: bool = False  # the full planner (planner.fan.plan_fans) as the last resort
     prior_shift_mm: float = PRIOR_SHIFT_MM  # the estimator's prior std of the full shift per axis
+    # bound replans by the curvature the probe reaches in this tissue, estimated on line
+    # (controllers.tissue_gain), instead of the plan's kappa_max for the softest tissue of the design range
+    tissue_estimate: bool = True
 
     @property
     def on(self) -> bool:
@@ -186,6 +189,7 @@ class ReplanWorld:
     field: ClearanceField
     probe_radius_mm: float
     kappa_guaranteed: float
+    kappa_limit: float = float("inf")  # the probe's kappa_max [1/mm]: no replanned path bends more
 
 
 @dataclass(frozen=True)
@@ -210,14 +214,17 @@ def relaxed_clearance(world: ReplanWorld, tip_xy) -> float:
 
 
 def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current: CurvaturePath, s0: float,
-           theta_T: float, full_planner: bool = True) -> ReplanOutcome:
+           theta_T: float, full_planner: bool = True, kappa_bound: float | None = None) -> ReplanOutcome:
     """Plan from the tip state `tip` = (x, y, theta, kappa) to `target_xy` [mm], warm-started from
     `current` beyond progress `s0` [mm] (see the module docstring); without `full_planner`, only
-    the re-aimed remainder is tried (the caller knows the full planner just failed nearby)."""
+    the re-aimed remainder is tried (the caller knows the full planner just failed nearby).
+    `kappa_bound` [1/mm] is the curvature the probe is known to reach in this tissue
+    (controllers.tissue_gain.reachable_kappa); None: the plan's kappa_max, never beyond the
+    governor's kappa_max / (1 + u)."""
     t0 = time.perf_counter()
     tip = tuple(float(v) for v in tip)
     clearance = relaxed_clearance(world, tip[:2])
-    kappa_max = min(max(world.query.kappa_max, abs(tip[3]) * (1 + 1e-12)), world.kappa_guaranteed)
+    kappa_max = curvature_bound(world, abs(tip[3]), kappa_bound)
     query = replace(world.query, start=tip, target=(float(target_xy[0]), float(target_xy[1]), world.query.target[2]),
                     clearance_mm=clearance, kappa_max=kappa_max)
     field_ = replace(world.field, clearance_mm=clearance)
@@ -239,6 +246,16 @@ def replan(world: ReplanWorld, settings: ReplanSettings, tip, target_xy, current
     if fraction < 1.0:
         stage = f"{stage}, {fraction:.0%} of the way to the estimate"
     return ReplanOutcome("replanned", chosen.path, chosen.theta_T, stage, clearance, elapsed, fraction)
+
+
+def curvature_bound(world: ReplanWorld, kappa0: float, kappa_bound: float | None = None) -> float:
+    """The |kappa| bound [1/mm] of a replan whose path starts at curvature magnitude `kappa0`:
+    `kappa_bound` (what the tissue estimate says the probe reaches) or, without it, the plan's
+    kappa_max capped at the governor's kappa_max / (1 + u); raised to kappa0 when the start
+    already bends more (the path must start there), never beyond the probe's kappa_max."""
+    if kappa_bound is None:
+        return min(max(world.query.kappa_max, kappa0 * (1 + 1e-12)), world.kappa_guaranteed)
+    return min(max(kappa_bound, kappa0 * (1 + 1e-12)), world.kappa_limit)
 
 
 def _reaimed(query: PlanQuery, thetas, current: CurvaturePath, s0: float, riskmap, field_, fractions=(1.0,)):

@@ -25,6 +25,7 @@ from pydrake.systems.framework import LeafSystem
 
 from controllers.reference import PathReference
 from controllers.systems import VersionedReference
+from controllers.tissue_gain import TissueFit, covering_gain_uncertainty, reachable_kappa
 from planner.curvature_path import CurvaturePath
 from planner.fan import PlanQuery
 from planner.replan import (RETRY_FULL_MM, ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
@@ -57,6 +58,7 @@ class ReplannerState:
     records: tuple  # one dict per replan (sim.json "replans")
     window: tuple = ()  # (s, e_y, e_theta) of the last tracker samples on the current path
     failed_at: tuple | None = None  # the estimate the full planner last failed for
+    tissue: TissueFit = TissueFit()  # the tissue's offset-to-curvature map, fitted from every sample
 
     def __copy__(self):
         return self
@@ -107,7 +109,10 @@ class Replanner(LeafSystem):
         path, reference = st.path, st.current.reference
         err = reference.errors(float(pose[0]), float(pose[1]), float(pose[2]), float(progress))
         window = (st.window + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
-        estimate = st.estimate
+        tissue = st.tissue.add(float(pose[2]), float(offset), self._speed * self._period, self._k_offset)
+        estimate, current = st.estimate, st.current
+        if new_estimate and setup.settings.tissue_estimate:
+            current = self.covering(current, tissue)
         if new_estimate:
             arrival = depth + path.length - progress
             estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
@@ -120,8 +125,8 @@ class Replanner(LeafSystem):
             next_due = st.next_due_mm
             if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
                 next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
-            return replace(st, estimate=estimate, observations=observations, next_observation=k, window=window,
-                           next_due_mm=next_due)
+            return replace(st, current=current, estimate=estimate, observations=observations, next_observation=k,
+                           window=window, next_due_mm=next_due, tissue=tissue)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
         on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
         if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
@@ -129,24 +134,54 @@ class Replanner(LeafSystem):
         else:
             tip = (*smoothed_tip(on_path, [w[1:] for w in window]), self._k_offset * float(offset))
         full = st.failed_at is None or np.hypot(*np.subtract(estimate, st.failed_at)) >= RETRY_FULL_MM
-        outcome = replan(setup.world, setup.settings, tip, estimate, path, s_hat, st.theta_T, full)
+        fitted = tissue.estimate() if setup.settings.tissue_estimate else None
+        bound = self.kappa_bound(fitted, path, s_hat, current.gain_uncertainty)
+        outcome = replan(setup.world, setup.settings, tip, estimate, path, s_hat, st.theta_T, full, bound)
         failed_at = estimate if outcome.path is None and full else (None if outcome.path is not None else st.failed_at)
         next_due = (np.floor(depth / every + 1e-9) + 1) * every
         record = {"t": float(t), "inserted_mm": depth, "reason": reason, "tip": list(tip),
                   "start_from": setup.settings.start_from,
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
-                  "predicted_end_error_mm": predicted}
-        current, theta_T = st.current, st.theta_T
+                  "predicted_end_error_mm": predicted, "kappa_bound": bound,
+                  "tissue": None if fitted is None else {"gain": fitted.gain, "kappa_d": fitted.kappa_d}}
+        theta_T = st.theta_T
         if outcome.path is not None:
             window = ()
-            current = VersionedReference(PathReference(outcome.path), current.version + 1)
+            current = VersionedReference(PathReference(outcome.path), current.version + 1, current.gain_uncertainty)
             theta_T = outcome.theta_T
             record.update(coeffs=[float(c) for c in outcome.path.coeffs], length=float(outcome.path.length),
                           theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
-                              window, failed_at)
+                              window, failed_at, tissue)
+
+    def covering(self, current: VersionedReference, tissue: TissueFit) -> VersionedReference:
+        """`current` asking the governor to cover the gain uncertainty the tissue fit calls for
+        (controllers.tissue_gain.covering_gain_uncertainty; None: the design's), when that moved
+        by 0.01 or more since last asked. The governor only ever tightens its clip with it."""
+        world = self.setup.world
+        design = world.kappa_limit / world.kappa_guaranteed - 1.0
+        u = covering_gain_uncertainty(tissue.estimate(), world.kappa_limit, design)
+        old = current.gain_uncertainty
+        if u == old or (u is not None and old is not None and abs(u - old) < 0.01):
+            return current
+        return VersionedReference(current.reference, current.version, u)
+
+    def kappa_bound(self, fitted, path: CurvaturePath, s0: float, gain_uncertainty: float | None) -> float | None:
+        """The replan's curvature bound [1/mm] from the tissue fit: the probe's reach at the
+        governor's clip (tightened to cover `gain_uncertainty`, if given) in the direction the
+        current path's remainder (from progress s0 [mm]) bends hardest; None without a usable fit
+        (the plan's bound then)."""
+        if fitted is None:
+            return None
+        world = self.setup.world
+        clip = world.kappa_guaranteed
+        if gain_uncertainty is not None:
+            clip = min(clip, world.kappa_limit / (1.0 + gain_uncertainty))
+        kappa = path.kappa(np.linspace(s0, path.length, 33))
+        sign = 1.0 if kappa[np.argmax(np.abs(kappa))] >= 0 else -1.0
+        return reachable_kappa(fitted, clip, world.kappa_limit, sign)
 
     def _calc_reference(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().current)
@@ -182,7 +217,7 @@ def make_setup(query: PlanQuery, riskmap, field_, probe, path: CurvaturePath, th
     from sting_sim.run import actuator_model
 
     world = ReplanWorld(query, riskmap, field_, probe.outer_diameter_mm / 2,
-                        actuator_model(probe, probe.speed_mm_s).kappa_command_max)
+                        actuator_model(probe, probe.speed_mm_s).kappa_command_max, probe.kappa_max_per_mm)
     motion = TargetMotion(tuple(map(float, query.target[:2])), tuple(map(float, shift_mm)), float(path.length))
     settings = ReplanSettings(every_mm=every_mm, budget_mm=probe.control_error_mm, start_from=start_from)
     if prior_shift_mm is not None:

@@ -143,7 +143,7 @@ class Replanner(LeafSystem):
                   "start_from": setup.settings.start_from,
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,
                   "stage": outcome.stage, "clearance_mm": outcome.clearance_mm, "progress_mm": float(progress),
-                  "predicted_end_error_mm": predicted, "kappa_bound": bound,
+                  "predicted_end_error_mm": predicted, "kappa_bound": bound, "gain_uncertainty": current.gain_uncertainty,
                   "tissue": None if fitted is None else {"gain": fitted.gain, "kappa_d": fitted.kappa_d}}
         theta_T = st.theta_T
         if outcome.path is not None:

@@ -95,23 +95,27 @@ class TissueFit:
 
 REACH_MARGIN = 0.05  # of the reach left to the feedback (the pre-operative plan keeps 2.5 % in the softest tissue)
 REACH_SIGMAS = 2.0  # standard deviations of the estimate taken off the reach
-REACH_MAX_STD = 3e-4  # [1/mm]: a reach less certain than this is not used
+REACH_MAX_STD = 3e-4  # [1/mm]: a reach less certain than this may not lower a replan's bound below the plan's
+RAISE_MAX_STD = 6e-4  # [1/mm]: nor one less certain than this raise it
 
 
 def reachable_kappa(estimate: TissueEstimate | None, kappa_command_max: float, kappa_max: float, sign: float,
-                    margin: float = REACH_MARGIN, sigmas: float = REACH_SIGMAS,
-                    max_std: float = REACH_MAX_STD) -> float | None:
+                    planned: float = 0.0, margin: float = REACH_MARGIN, sigmas: float = REACH_SIGMAS,
+                    max_std: float = REACH_MAX_STD, raise_max_std: float = RAISE_MAX_STD) -> float | None:
     """The curvature bound [1/mm] for a replanned path that bends towards `sign` (+1 or -1): the
     probe's reach there at the controller's clip |offset| <= kappa_command_max / k_offset
     (TissueEstimate.reach) less `sigmas` standard deviations, never more than kappa_max, times
-    (1 - margin) for the feedback; None (no estimate to go by) without an estimate or while
-    the reach is uncertain by more than `max_std` [1/mm]."""
+    (1 - margin) for the feedback. None (no estimate to go by: the plan's bound `planned`)
+    without an estimate, while the reach is uncertain by more than `raise_max_std` [1/mm], or
+    by more than `max_std` when the bound would be below `planned` (a noisy early fit must not
+    take away the curvature the plan was made with)."""
     if estimate is None:
         return None
     mean, std = estimate.reach(kappa_command_max, sign)
-    if std > max_std:
+    bound = max(min(mean - sigmas * std, kappa_max) * (1.0 - margin), 0.0)
+    if std > raise_max_std or (bound < planned and std > max_std):
         return None
-    return max(min(mean - sigmas * std, kappa_max) * (1.0 - margin), 0.0)
+    return bound
 
 
 COVER_MAX_STD = 1.5e-3  # [1/mm]: the std of g kappa_max beyond which the fit is not used to tighten the clip

@@ -181,7 +181,7 @@ class Replanner(LeafSystem):
             clip = min(clip, world.kappa_limit / (1.0 + gain_uncertainty))
         kappa = path.kappa(np.linspace(s0, path.length, 33))
         sign = 1.0 if kappa[np.argmax(np.abs(kappa))] >= 0 else -1.0
-        return reachable_kappa(fitted, clip, world.kappa_limit, sign)
+        return reachable_kappa(fitted, clip, world.kappa_limit, sign, world.query.kappa_max)
 
     def _calc_reference(self, context, output):
         output.set_value(context.get_abstract_state(int(self._state)).get_value().current)

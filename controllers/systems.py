@@ -17,6 +17,11 @@ REACHED = "reached the target's arc length"
 LEFT_MAP = "left the map"
 LEFT_VOLUME = "left the volume"
 END_MARGIN_MM = 1e-6
+# The progress kept (and the run's end decided on) is the insertion predicted one period on, v h,
+# corrected by this fraction of what the projected sample says beyond it: the projection of a
+# single tracker sample carries the tracker's noise along the path (0.5 mm on the bundled probe),
+# and ending at the first sample projected past the end stopped insertions 0.5-1 mm short.
+PROGRESS_GAIN = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,7 +49,7 @@ class PathTrackingController(LeafSystem):
     so that the offset never leaves its clip. `delay_steps` is the length of the actuation delay
     line (whole periods) the command goes through to the plant.
 
-    Discrete state: (progress s [mm], error integral [mm²], reference version, then the last
+    Discrete state: (progress s [mm], filtered (PROGRESS_GAIN), error integral [mm²], reference version, then the last
     max(L, 1) commands issued [mm/s], newest last), L = latency_periods(delay_steps): the newest
     is the output, held between samples, and the last L are those still in flight at the next
     sample. The run ends (the update reports termination) once the progress reaches the path's
@@ -97,9 +102,11 @@ class PathTrackingController(LeafSystem):
         kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), act)
         rate = offset_rate_command(kappa, err.dkappa_ref, offset, act)
         rate = governed_rate(rate, offset, self.in_flight(issued), self._period, act)
+        ahead = s_prev + self.actuator.speed * self._period
+        progress = ahead + PROGRESS_GAIN * (err.s - ahead)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            [err.s, memory.integral, version, *issued[1:], rate])
-        if err.s >= reference.length - END_MARGIN_MM:
+            [progress, memory.integral, version, *issued[1:], rate])
+        if progress >= reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)

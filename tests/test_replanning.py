@@ -190,7 +190,10 @@ def test_each_replan_from_the_reference_branches_off_the_path_followed_with_its_
         assert np.hypot(samples.x[k] - r["tip"][0], samples.y[k] - r["tip"][1]) <= 0.02
         assert abs(samples.kappa[k] - r["tip"][3]) <= 0.02 * 1e-3 + 1e-9  # dkappa_max x the sampling step
         previous = CurvaturePath(tuple(r["tip"][:3]), np.array(r["coeffs"]), r["length"])
-        assert previous.coeffs[0] == r["tip"][3] and previous.curvature_bounds()[0] <= ws.query().kappa_max
+        # the plan's kappa_max, or the reach the tissue fit allows (controllers.tissue_gain), never the probe's limit
+        bound = ws.query().kappa_max if r["kappa_bound"] is None else max(r["kappa_bound"], abs(r["tip"][3]))
+        assert previous.coeffs[0] == r["tip"][3] and previous.curvature_bounds()[0] <= bound * (1 + 1e-9)
+        assert previous.curvature_bounds()[0] < ws.probe.kappa_max_per_mm
 
 
 @pytest.mark.parametrize("gain", [-0.2, 0.2])

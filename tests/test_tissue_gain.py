@@ -162,3 +162,20 @@ def test_in_tissue_30_percent_softer_replans_are_bounded_by_the_reach_and_the_ta
     bounds = [r["kappa_bound"] for r in log.replans if r["kappa_bound"] is not None]
     assert bounds and max(bounds) < 0.7 * ACT.kappa_command_max  # below what the plan assumed (0.0065)
     assert m["passed"] and m["final_position_error_mm"] <= 1.0
+
+
+# --- the end of an insertion under tracker noise (controllers.systems.PROGRESS_GAIN) -------------
+
+def test_with_tracker_noise_the_insertion_ends_at_the_paths_end_not_at_the_first_noisy_sample_past_it():
+    """Ending at the first sample whose projection passed the end stopped noisy insertions 0.5-1 mm
+    short (the tracker's 0.5 mm noise along the path); the filtered progress ends them within 0.2 mm."""
+    ws, _, chosen = planned()
+    ref = PathReference(chosen.path)
+    short = []
+    for seed in range(3):
+        dist = Disturbances(noise_mm=0.5, noise_deg=1.0, seed=seed)
+        log, m = simulate_run(dist)
+        assert m["reached_target"]
+        e = ref.errors(float(log.x[-1]), float(log.y[-1]), float(log.theta[-1]), chosen.path.length - 1.0)
+        short.append(chosen.path.length - e.s)
+    assert max(abs(v) for v in short) <= 0.2, short

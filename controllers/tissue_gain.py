@@ -93,7 +93,7 @@ class TissueFit:
                                                           (float(cov[1, 0]), float(cov[1, 1]))), self.s)
 
 
-REACH_MARGIN = 0.05  # of the reach left to the feedback (the pre-operative plan keeps 2.5 % in the softest tissue)
+REACH_MARGIN = 0.03  # of the reach left to the feedback (the pre-operative plan keeps 2.5 % in the softest tissue)
 REACH_SIGMAS = 2.0  # standard deviations of the estimate taken off the reach
 REACH_MAX_STD = 3e-4  # [1/mm]: a reach less certain than this may not lower a replan's bound below the plan's
 RAISE_MAX_STD = 6e-4  # [1/mm]: nor one less certain than this raise it

@@ -26,10 +26,12 @@ times as much. The new path starts at the tip's state, so curvature is continuou
 Clearance rule: the tip may already be closer than D_c to Avoid (its tracking error), and every
 path from there would count as colliding. Candidates must keep
     D_replan = max(probe radius, min(D_c, clearance of the tip - CLEARANCE_MARGIN_MM)),
-i.e. D_c wherever the tip has it, never less than the probe radius. Curvature rule: the plan's
-kappa_max, unless the tip's own nominal curvature is already beyond it (tissue softer than
-nominal makes the controller bend further); then |kappa0|, never beyond the governor's
-kappa_max / (1 + u).
+i.e. D_c wherever the tip has it, never less than the probe radius. Curvature rule
+(`curvature_bound`): the plan's kappa_max (made for the softest tissue of the design range),
+or, once the caller has fitted the tissue on line (controllers.tissue_gain.reachable_kappa),
+the curvature the probe reaches in this tissue at the controller's clip, less the fit's
+uncertainty and a feedback margin; raised to |kappa0| when the start already bends more, never
+beyond the probe's kappa_max (and without a fit never beyond the governor's kappa_max / (1 + u)).
 """
 
 import time

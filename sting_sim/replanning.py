@@ -7,7 +7,12 @@ planner.replan.TargetMotion) and predicts where the target will be when the tip 
 current path (for planner.replan.smoothed_tip), asks planner.replan.replan_reason whether to
 replan, and if so plans with planner.replan.replan from the current path's state at the tip's
 smoothed progress (start_from "reference", the default) or from the tracked tip (its pose
-smoothed over the last samples, kappa = k_offset x encoder offset). Its abstract state holds the current path, its reference and version
+smoothed over the last samples, kappa = k_offset x encoder offset). Every sample also feeds
+the tissue fit (controllers.tissue_gain.TissueFit: the measured heading against the integrated
+nominal curvature): its reach bounds each replan's curvature, and where it finds the tissue
+stiffer than the design range the reference asks the governor for a tighter clip
+(VersionedReference.gain_uncertainty; the governor never loosens its clip with it). Its abstract
+state holds the current path, its reference and version
 number, the latest target estimate, the next scheduled depth and the records of every replan;
 the "reference" output feeds the tracking controller (controllers.systems), which restarts its
 progress on a new version.

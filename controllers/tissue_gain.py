@@ -55,21 +55,26 @@ class TissueFit:
     s: float = 0.0  # arc length [mm] at the last sample
     offset: float | None = None  # the last sample's offset [mm] (None before the first)
     theta0: float | None = None  # the first sample's heading [rad]
+    t: float = 0.0  # the last sample's heading less theta0, unwrapped [rad]
 
     def add(self, theta: float, offset: float, ds_mm: float, k_offset: float) -> "TissueFit":
         """The fit with one more sample: measured heading theta [rad] and encoder offset [mm]
         after ds_mm [mm] more insertion; Phi integrates k_offset x offset by the trapezoid rule
         (the offset moves linearly within a controller period)."""
         if self.offset is None:
-            phi, s, theta0 = 0.0, 0.0, theta
+            phi, s, theta0, t = 0.0, 0.0, theta, 0.0
         else:
             phi = self.phi + k_offset * 0.5 * (self.offset + offset) * ds_mm
             s, theta0 = self.s + ds_mm, self.theta0
-        t = theta - theta0
+            t = theta - theta0
+            while t - self.t > math.pi:  # unwrapped across +-pi (the tracker reports wrapped headings)
+                t -= 2 * math.pi
+            while t - self.t < -math.pi:
+                t += 2 * math.pi
         n, P, S, PP, PS, SS, T, PT, ST, TT = self.sums
         sums = (n + 1, P + phi, S + s, PP + phi * phi, PS + phi * s, SS + s * s, T + t, PT + phi * t, ST + s * t,
                 TT + t * t)
-        return TissueFit(sums, phi, s, offset, theta0)
+        return TissueFit(sums, phi, s, offset, theta0, t)
 
     def estimate(self, min_length_mm: float = MIN_FIT_MM) -> TissueEstimate | None:
         """The fitted (g, kappa_d) with their covariance, or None before `min_length_mm` of

@@ -70,6 +70,18 @@ def test_noiseless_headings_give_the_gain_and_the_additive_curvature_exactly():
     assert est.cov[0][0] < 1e-12  # no residual, no uncertainty
 
 
+def test_a_heading_that_crosses_pi_is_unwrapped():
+    s = np.arange(0, 40.0, DS)
+    offset = 5.0 + 3.0 * np.sin(s / 8.0)
+    phi = np.concatenate([[0.0], np.cumsum(K * 0.5 * (offset[1:] + offset[:-1]) * DS)])
+    theta = np.pi - 0.05 + 1.1 * phi  # crosses +pi after about 9 mm; the tracker reports it wrapped
+    fit = TissueFit()
+    for i, (t, o) in enumerate(zip(np.angle(np.exp(1j * theta)), offset)):
+        fit = fit.add(float(t), float(o), DS if i else 0.0, K)
+    est = fit.estimate()
+    assert abs(est.gain - 1.1) < 1e-8 and abs(est.kappa_d) < 1e-9
+
+
 def test_no_estimate_before_the_offset_has_moved_for_20mm():
     fit = TissueFit()
     for i in range(int(19.0 / DS)):

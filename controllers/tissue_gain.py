@@ -92,7 +92,7 @@ class TissueFit:
         rss = max(TT - float(x @ b), 0.0)
         s2 = rss / (n - 3)
         cov = s2 * inv[1:, 1:]
-        if not np.all(np.isfinite(cov)) or cov[0, 0] <= 0:
+        if not np.all(np.isfinite(cov)) or cov[0, 0] < 0:
             return None
         return TissueEstimate(float(x[1]), float(x[2]), ((float(cov[0, 0]), float(cov[0, 1])),
                                                           (float(cov[1, 0]), float(cov[1, 1]))), self.s)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from controllers.governor import governed_rate, governed_rates, latency_periods
+from controllers.governor import governed_rate, governed_rates, latency_periods, tightened
 from controllers.laws import ActuatorModel, LawState, offset_rate_command
 from controllers.laws3d import LawState3D, offset_rates_command
 from controllers.so3 import quat_to_matrix
@@ -17,15 +17,24 @@ REACHED = "reached the target's arc length"
 LEFT_MAP = "left the map"
 LEFT_VOLUME = "left the volume"
 END_MARGIN_MM = 1e-6
+# The progress kept (and the run's end decided on) is the insertion predicted one period on, v h,
+# corrected by this fraction of what the projected sample says beyond it: the projection of a
+# single tracker sample carries the tracker's noise along the path (0.5 mm on the bundled probe),
+# and ending at the first sample projected past the end stopped insertions 0.5-1 mm short.
+PROGRESS_GAIN = 0.1
 
 
 @dataclass(frozen=True, eq=False)
 class VersionedReference:
     """A tracking reference and its version number (0 = the pre-operative plan), as passed on an
-    abstract port. Immutable, so Drake's copies of it share the samples instead of copying them."""
+    abstract port, with the gain uncertainty the governor's clip must cover when the tissue is
+    estimated stiffer than the design range (None: the design's; it can only tighten the clip,
+    controllers.governor.tightened). Immutable, so Drake's copies of it share the samples
+    instead of copying them."""
 
     reference: PathReference
     version: int
+    gain_uncertainty: float | None = None
 
     def __copy__(self):
         return self
@@ -40,7 +49,7 @@ class PathTrackingController(LeafSystem):
     so that the offset never leaves its clip. `delay_steps` is the length of the actuation delay
     line (whole periods) the command goes through to the plant.
 
-    Discrete state: (progress s [mm], error integral [mm²], reference version, then the last
+    Discrete state: (progress s [mm], filtered (PROGRESS_GAIN), error integral [mm²], reference version, then the last
     max(L, 1) commands issued [mm/s], newest last), L = latency_periods(delay_steps): the newest
     is the output, held between samples, and the last L are those still in flight at the next
     sample. The run ends (the update reports termination) once the progress reaches the path's
@@ -63,6 +72,7 @@ class PathTrackingController(LeafSystem):
         self._bounds, self._period = bounds_mm, period_s
         self._latency = latency_periods(delay_steps)
         self._keep_integral = keep_integral
+        self._tight = (None, actuator)  # (gain uncertainty asked for, its actuator model): see _tightened
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._reference = (self.DeclareAbstractInputPort(
@@ -79,25 +89,36 @@ class PathTrackingController(LeafSystem):
         x, y, theta = self._pose.Eval(context).tolist()
         offset = float(self._offset.Eval(context)[0])
         s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value().tolist()
-        reference = self.reference
+        reference, act = self.reference, self.actuator
         if self._reference is not None:
             current = self._reference.Eval(context)
             reference = current.reference
             if current.version != version:  # a new path from the measured tip: start it afresh
                 s_prev, version = 0.0, current.version
                 integral = integral if self._keep_integral else 0.0
+            if current.gain_uncertainty is not None:
+                act = self._tightened(current.gain_uncertainty)
         err = reference.errors(x, y, theta, s_prev)
         memory = LawState(s_prev, integral)
-        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), self.actuator)
-        rate = offset_rate_command(kappa, err.dkappa_ref, offset, self.actuator)
-        rate = governed_rate(rate, offset, self.in_flight(issued), self._period, self.actuator)
+        kappa = self.law.curvature(err, memory, max(err.s - s_prev, 0.0), act)
+        rate = offset_rate_command(kappa, err.dkappa_ref, offset, act)
+        rate = governed_rate(rate, offset, self.in_flight(issued), self._period, act)
+        ahead = s_prev + self.actuator.speed * self._period
+        progress = ahead + PROGRESS_GAIN * (err.s - ahead)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            [err.s, memory.integral, version, *issued[1:], rate])
-        if err.s >= reference.length - END_MARGIN_MM:
+            [progress, memory.integral, version, *issued[1:], rate])
+        if progress >= reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)
         return EventStatus.Succeeded()
+
+    def _tightened(self, gain_uncertainty: float) -> ActuatorModel:
+        """The actuator model whose clip covers `gain_uncertainty` (never looser than the design's),
+        kept while the reference asks for the same."""
+        if self._tight[0] != gain_uncertainty:
+            self._tight = (gain_uncertainty, tightened(self.actuator, gain_uncertainty))
+        return self._tight[1]
 
     def in_flight(self, issued) -> list[float]:
         """Of the kept commands (oldest first), those the plant has yet to apply at this sample, in

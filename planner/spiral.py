@@ -272,30 +272,30 @@ class _NewtonState:
         merit, or the fixed paper gain. Returns the mask of active problems no step improved.
         dp (zero for inactive problems) is scaled in place to the step being tried, mu dp."""
         pending = active.copy()
-        mu = active * (_ONE if gain is None else np.array(float(gain)))
         if gain is not None:
             dp *= gain
         min_S = _QUARTER * self.S
         armijo = _ARMIJO * self.phi  # accept phi_try <= phi - 2e-4 mu phi
+        threshold = self.phi - armijo  # mu = 1; the rows still pending share mu as it halves
+        mu = 1.0
         for _ in range(1 if gain is not None else 30):
             p_try = self.p + dp
             S_try = p_try[:, 4]
             positive = S_try > min_S
-            if np.count_nonzero(positive) < len(positive):  # such a row is not taken anyway
-                np.maximum(S_try, min_S, out=S_try)
+            np.maximum(S_try, min_S, out=S_try)  # a row that was not positive is not taken anyway
             r_try, J_try = _residual(self.starts, self.goals, p_try[:, :4], S_try)
             phi_try = _merit(r_try)
             accept = pending & positive
             if gain is None:  # the test also refuses a NaN or infinite phi_try
-                accept &= phi_try <= self.phi - armijo * mu
+                accept &= phi_try <= threshold
             else:
                 accept &= np.isfinite(phi_try)
             self._take(accept, p_try, r_try, J_try, phi_try)
             pending &= ~accept
             if not np.count_nonzero(pending):
                 break
-            mu *= _HALF
-            mu *= pending
+            mu *= 0.5
+            threshold = self.phi - armijo * mu
             dp *= (_HALF * pending)[:, None]  # = mu dp_newton: halved where pending, else 0
         return pending
 

@@ -218,6 +218,7 @@ def _solve_chunk(starts, goals, gain, max_iter) -> SpiralBatch:
     active = status == -1  # still iterating
     screened = ~active
     any_stalled = False
+    dp = np.zeros(state.p.shape)  # [0, da, db, dc, dS]: kappa0 stays
     for _ in range(max_iter):
         done = active & _converged(state.r)
         if np.count_nonzero(done):  # count_nonzero: cheaper than .any() on a few elements
@@ -226,7 +227,6 @@ def _solve_chunk(starts, goals, gain, max_iter) -> SpiralBatch:
         n_active = np.count_nonzero(active)
         if not n_active:
             break
-        dp = np.zeros(state.p.shape)  # [0, da, db, dc, dS]: kappa0 stays
         dp[:, 1:] = _newton_step(state.J, state.r, state.S)
         if n_active < len(active):
             dp *= active[:, None]  # finished problems stay put
@@ -332,5 +332,4 @@ def _screen(starts, goals):
 
 def solve_cubic(start, goal, gain: float | None = None, max_iter: int = MAX_ITER) -> SpiralResult:
     """Solve one cubic spiral from `start` to `goal`, each (x, y, theta, kappa) in mm, rad, 1/mm."""
-    starts, goals = np.array(start, float, ndmin=2), np.array(goal, float, ndmin=2)
-    return solve_cubic_arrays(starts, goals, gain, max_iter).results()[0]
+    return solve_cubic_arrays(start, goal, gain, max_iter).results()[0]  # it takes (4,) as (1, 4)

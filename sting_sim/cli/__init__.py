@@ -285,6 +285,20 @@ def main(argv=None) -> int:
         return BROKEN_PIPE_EXIT
 
 
+def run() -> None:
+    """The `sting-sim` command (console script and `python -m sting_sim.cli`): main(), exiting
+    with its code. After Ctrl-C the exit is os._exit(130), once the streams are flushed: CPython
+    ends a process by SIGINT at exit (status -2, not 130) when a Ctrl-C ever interrupted code run
+    through PyRun_String, as pybind11's py::exec in pydrake's set-up is, even one caught and
+    handled here."""
+    code = main()
+    if code == INTERRUPTED_EXIT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def one_line(message: str, limit: int = 2000) -> str:
     """The message on one line (newlines in a file name or value shown as \\n), at most `limit` characters."""
     text = message.replace("\r", "\\r").replace("\n", "\\n")
@@ -292,4 +306,4 @@ def one_line(message: str, limit: int = 2000) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

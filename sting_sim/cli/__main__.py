@@ -1,7 +1,5 @@
 """`python -m sting_sim.cli ARGS` runs the `sting-sim` command."""
 
-import sys
+from sting_sim.cli import run
 
-from sting_sim.cli import main
-
-sys.exit(main())
+run()

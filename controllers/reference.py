@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.curvature_path import CurvaturePath, polyder, theta_coeffs
+from planner.curvature_path import CurvaturePath, polyder, polyval, theta_coeffs
+from planner.spiral import wrap_angle
 
 SAMPLE_MM = 0.05  # spacing of the projection samples
 WINDOW_MM = 10.0  # search window around the previous progress
@@ -80,7 +81,7 @@ class PathReference:
     def point(self, s: float) -> tuple[float, float]:
         """(x, y) [mm] of the path at progress s: the nearest sample and a first-order step."""
         i = min(int(round(s / self._spacing)), len(self._s_list) - 1)
-        th = _horner(self._theta_c, float(s))
+        th = polyval(self._theta_c, float(s))
         ds = s - self._s_list[i]
         return float(self._x_list[i] + math.cos(th) * ds), float(self._y_list[i] + math.sin(th) * ds)
 
@@ -93,12 +94,12 @@ class PathReference:
         x, y, theta = float(x), float(y), float(theta)
         s = self.project(x, y, float(s_hint))
         i = min(int(round(s / self._spacing)), len(self._s_list) - 1)
-        th_ref = _horner(self._theta_c, s)
+        th_ref = polyval(self._theta_c, s)
         c, sn = math.cos(th_ref), math.sin(th_ref)
         px = self._x_list[i] + c * (s - self._s_list[i])  # first-order step from the sample
         py = self._y_list[i] + sn * (s - self._s_list[i])
         e_y = -sn * (x - px) + c * (y - py)
-        err = FrenetError(s, e_y, _wrap(theta - th_ref), _horner(self._kappa_c, s), _horner(self._dkappa_c, s))
+        err = FrenetError(s, e_y, wrap_angle(theta - th_ref), polyval(self._kappa_c, s), polyval(self._dkappa_c, s))
         self._last = (key, err)
         return err
 
@@ -108,20 +109,6 @@ class PathReference:
         if self._tree is None:
             self._tree = kd_tree(np.column_stack([self.x, self.y]))
         return polyline_distances(self._tree, np.column_stack([np.asarray(x, float), np.asarray(y, float)]))
-
-
-def _horner(coeffs: list[float], s: float) -> float:
-    """sum_i coeffs[i] s^i for one float s (planner.curvature_path.polyval's float branch)."""
-    out = coeffs[-1]
-    for c in coeffs[-2::-1]:
-        out = out * s + c
-    return out
-
-
-def _wrap(a: float) -> float:
-    """One angle [rad] wrapped to (-pi, pi] (planner.spiral.wrap_angle on a float: Python's %
-    on floats is numpy's mod)."""
-    return math.pi - (math.pi - a) % (2 * math.pi)
 
 
 def kd_tree(vertices: np.ndarray):

@@ -11,6 +11,7 @@ Jacobian's columns are scaled by S^-k before solving, which leaves the Newton st
 keeps the 4x4 solve well conditioned for long paths.
 """
 
+import math
 from dataclasses import dataclass, fields, field
 
 import numpy as np
@@ -111,7 +112,11 @@ _ONE, _TWO, _FIVE, _NANO = map(_constant, (1.0, 2.0, 5.0, 1e-9))
 
 
 def wrap_angle(a):
-    """Angle(s) wrapped to (-pi, pi]."""
+    """Angle(s) wrapped to (-pi, pi]. A Python float comes back as one, by the math of floats
+    (Python's % on floats is numpy's mod, so the value is the same): the controllers wrap one
+    angle a period."""
+    if isinstance(a, float):
+        return math.pi - (math.pi - a) % (2 * math.pi)
     return _PI - np.mod(_PI - np.asarray(a, float), _TWO_PI)
 
 

@@ -44,7 +44,7 @@ def numpy_errors(ref: PathReference, x, y, theta, s_hint):
     th = ref.path.theta(s)
     px, py = ref.x[k] + np.cos(th) * (s - ref.s[k]), ref.y[k] + np.sin(th) * (s - ref.s[k])
     e_y = -np.sin(th) * (x - px) + np.cos(th) * (y - py)
-    return (s, float(e_y), float(wrap_angle(theta - th)), float(ref.path.kappa(s)),
+    return (s, float(e_y), float(wrap_angle(np.array(theta - th))), float(ref.path.kappa(s)),  # numpy wrap
             float(polyval(polyder(ref.path.coeffs), s)))
 
 

@@ -101,7 +101,9 @@ def end_state_and_jacobian(start, coeffs, length):
     return end.T, J.transpose(1, 0, 2)
 
 
-_GL_NODES = {n: np.polynomial.legendre.leggauss(n) for n in (2, 8)}
+# per Gauss-Legendre rule (2 or 8 nodes an interval): the nodes as fractions of the interval and
+# the weights halved
+_GL_HALF = {n: ((t + 1) / 2, w / 2) for n, (t, w) in ((n, np.polynomial.legendre.leggauss(n)) for n in (2, 8))}
 
 
 def polyval_rows(coeffs, s):
@@ -139,10 +141,6 @@ def sample_batch(start, coeffs, length, ds: float, nodes: int = 8):
     x += start[:, :1]
     y += start[:, 1:2]
     return s, x, y
-
-
-# per Gauss-Legendre rule: the nodes as fractions of an interval and the weights halved
-_GL_HALF = {n: ((t + 1) / 2, w / 2) for n, (t, w) in _GL_NODES.items()}
 
 
 @dataclass(frozen=True)

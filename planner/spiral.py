@@ -165,7 +165,7 @@ def _merit(r):
     """The squared end-point residual as it is (mm, rad, 1/mm): the position error dominates it.
     Weighting heading and curvature by the chord L and L² made Armijo's test refuse full Newton
     steps that cut the position error 40-fold (such a step leaves heading and curvature errors of
-    about its square), so a typical solve took two more evaluations and wide turns stalled."""
+    about its square), so a typical solve took one more evaluation and wide turns stalled."""
     return np.add.reduce(r * r, axis=1)
 
 

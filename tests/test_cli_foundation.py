@@ -91,3 +91,22 @@ def test_batch_records_are_the_single_records_of_the_same_solves():
     assert [r["success"] for r in records] == [True, False, False, True]
     assert records[1]["residual"] == [None] * 4 and records[1]["max_abs_kappa"] is None
     assert json.loads(records_json(records)) == records
+
+
+def test_an_import_failed_by_ctrl_c_counts_as_interrupted_and_no_other_does():
+    # pybind11 turns a Ctrl-C during a module's initialisation into "ImportError: initialization
+    # failed" caused by the KeyboardInterrupt; that is an interruption (exit 130), anything else is not
+    from sting_sim.cli import caused_by_ctrl_c
+
+    def raised(inner):
+        try:
+            try:
+                raise inner
+            except BaseException as exc:
+                raise ImportError("initialization failed") from exc
+        except ImportError as exc:
+            return exc
+
+    assert caused_by_ctrl_c(raised(KeyboardInterrupt()))
+    assert not caused_by_ctrl_c(raised(ValueError("bad")))
+    assert not caused_by_ctrl_c(ImportError("no module named x"))

@@ -468,7 +468,7 @@ def test_ctrl_c_while_simulating_is_one_line_exit_130_and_writes_nothing(small_p
                              "--speed", "0.05", "--out", str(tmp_path / "o")], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_until_loaded(proc, "pydrake")
-    time.sleep(2.0)  # Drake running (the run takes ~15 s)
+    time.sleep(2.0)  # Drake running or the outputs being written (the whole command takes ~3.5 s)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr

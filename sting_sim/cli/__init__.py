@@ -280,9 +280,27 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:  # before any work was kept (montecarlo keeps its finished runs itself)
         print("sting-sim: interrupted", file=sys.stderr)
         return INTERRUPTED_EXIT
+    except ImportError as exc:
+        if not caused_by_ctrl_c(exc):
+            raise
+        print("sting-sim: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
     except BrokenPipeError:  # stdout piped into `head`: the files are written, the rest is unread
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that exit does not fail again
         return BROKEN_PIPE_EXIT
+
+
+def caused_by_ctrl_c(exc: BaseException) -> bool:
+    """Whether `exc` comes of a KeyboardInterrupt: a Ctrl-C during the initialisation of a
+    pybind11 module (pydrake's, imported by a command on first use) surfaces as "ImportError:
+    initialization failed" caused by it."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def run() -> None:

@@ -71,14 +71,18 @@ class BatchOutcome:
 
 
 def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: np.ndarray, order: int,
-                   accept=None, spacing_mm: float = 1.0, max_iter: int | None = None) -> BatchOutcome:
+                   accept=None, spacing_mm: float = 1.0, max_iter: int | None = None,
+                   rank: np.ndarray | None = None) -> BatchOutcome:
     """Deform B initial paths (any lower order, padded with zero coefficients) into order-`order`
     paths that meet the goals, leave the clearance with a margin and keep the bounds.
 
     `accept(rows, coeffs, S) -> bool mask`, if given, is the caller's exact feasibility check:
     a row still iterating whose residuals say it is near feasible (clearance D_c at the
     trapezoid points, no bound exceeded) is polished and offered to it, and stops there if
-    accepted (the residuals' own tolerances are stricter than the check)."""
+    accepted (the residuals' own tolerances are stricter than the check). `rank` (B,) int, if
+    given with `accept`, makes the search stop at its first answer of the best rank: once a row
+    is accepted, every row of the same or a worse (higher) rank stops where it is, and the
+    caller takes the accepted rows of the lowest rank (rows of better ranks go on)."""
     B = len(problem.starts)
     coeffs0 = np.zeros((B, order + 1))
     coeffs0[:, : init_coeffs.shape[1]] = init_coeffs
@@ -94,14 +98,14 @@ def optimize_batch(problem: BatchProblem, init_coeffs: np.ndarray, init_length: 
         return accept(rows, *scale.from_z(z_rows, problem.starts[rows, 3], rows))
 
     z, state, nit = iterate(model, z, max_iter or (ORDER4_MAX_ITER if order == 4 else MAX_ITER),
-                            project=order > 4, accept=offer if accept is not None else None)
+                            project=order > 4, accept=offer if accept is not None else None, rank=rank)
     coeffs, S = scale.from_z(z, problem.starts[:, 3])
     coeffs, S, polished = polish_batch(problem.starts, problem.goals, coeffs, S)
     success = polished & np.isfinite(coeffs).all(axis=1)
     return BatchOutcome(success, state.done.copy(), coeffs, S, nit, state.merit.copy())
 
 
-def iterate(model, z, max_iter: int, project: bool, accept=None):
+def iterate(model, z, max_iter: int, project: bool, accept=None, rank=None):
     """The Levenberg-Marquardt SQP loop over a batch, whatever the path model (2-D or 3-D).
 
     `model` gives evaluate(z, rows) -> _State, project(z, rows) -> z (back onto the end-point
@@ -109,7 +113,8 @@ def iterate(model, z, max_iter: int, project: bool, accept=None):
     (the index of S / L in z, clipped to S_BOUNDS). A row stops when done, when its damping
     exceeds 1e8, when its merit fell less than STALL_GAIN over STALL_WINDOW iterations, or when
     `accept(rows, z) -> bool mask` accepts its polished z (offered once its residuals say it
-    is near feasible). Returns z, the state at z, and iterations per row."""
+    is near feasible), or once a row of the same or a better (lower) `rank` (B,) was accepted.
+    Returns z, the state at z, and iterations per row."""
     B = len(z)
     z = z.copy()
     state = model.evaluate(z, np.arange(B))
@@ -139,6 +144,8 @@ def iterate(model, z, max_iter: int, project: bool, accept=None):
             good = ok & accept(rows, polished)
             z[rows[good]] = polished[good]
             active[rows[good]] = False
+            if rank is not None and good.any():
+                active &= rank < rank[rows[good]].min()
         if (it + 1) % STALL_WINDOW == 0:  # drop rows that gained less than STALL_GAIN over the window
             active &= state.merit < (1 - STALL_GAIN) * best
             best = state.merit.copy()

@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.batch_optimize import BatchProblem, optimize_batch
+from planner.batch_optimize import BatchOutcome, BatchProblem, optimize_batch
 from planner.optimize import polish_batch
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, end_state_and_jacobian, shifted_coeffs
@@ -284,21 +284,28 @@ def _reaimed(query: PlanQuery, thetas, current: CurvaturePath, s0: float, riskma
     init = np.tile(coeffs, (B, 1)), np.full(B, length)
     polished, lengths, ok = smooth_polish(starts, goals, *init, kappa_scale=query.kappa_max)
     ok &= np.isfinite(lengths) & np.isfinite(polished).all(axis=1)
-    exact = _feasible_rows(query, goals, starts, polished, lengths, np.flatnonzero(ok), riskmap, field_, "re-aimed")
-    if exact and min(exact) < n:  # the target itself
-        return _best(query, [c for k, c in exact.items() if k < n]), 1.0
+
+    def exact(f):  # {row: candidate} of the rows aimed at fractions[f] feasible as polished
+        return _feasible_rows(query, goals, starts, polished, lengths, np.flatnonzero(ok & (rows_f == f)), riskmap,
+                              field_, "re-aimed")
+
+    found = exact(0)
+    if found:  # the target itself
+        return _best(query, list(found.values())), float(fractions[0])
     warm_coeffs = np.where(ok[:, None], polished, init[0])
     warm_lengths = np.where(ok, lengths, init[1])
     central = np.abs(np.arange(n) - (n - 1) / 2) <= BOUNDED_HEADINGS / 2
     rows = np.flatnonzero(np.tile(central, len(fractions)))
-    bounded = _reaimed_with_bounds(query, goals[rows], starts[rows], warm_coeffs[rows], warm_lengths[rows],
-                                   riskmap, field_)
-    bounded = {int(rows[k]): c for k, c in bounded.items()}
-    found = {**exact, **bounded}
-    if not found:
-        return None, 0.0
-    f = min(rows_f[k] for k in found)
-    return _best(query, [c for k, c in found.items() if rows_f[k] == f]), float(fractions[f])
+    deformed = _deformed_within_bounds(query, goals[rows], starts[rows], warm_coeffs[rows], warm_lengths[rows],
+                                       riskmap, field_, rows_f[rows])
+    for f in range(len(fractions)):  # the nearest aim with a feasible candidate, checking no further
+        at_f = np.flatnonzero(deformed.success & (rows_f[rows] == f))
+        bounded = _feasible_rows(query, goals[rows], starts[rows], deformed.coeffs, deformed.length, at_f, riskmap,
+                                 field_, "re-aimed within the bounds")
+        found = {**(exact(f) if f else {}), **{int(rows[k]): c for k, c in bounded.items()}}
+        if found:
+            return _best(query, list(found.values())), float(fractions[f])
+    return None, 0.0
 
 
 LENGTH_WEIGHT = 1e-4  # a 1 mm change of length weighs as a uniform 1 % change of kappa_max (smooth_polish)
@@ -345,8 +352,13 @@ BOUNDED_SPACING_MM = 2.0  # planner.batch_optimize's trapezoid spacing there (th
 BOUNDED_MAX_ITER = None  # its iterations (None: its own default)
 
 
-def _reaimed_with_bounds(query, goals, starts, coeffs, lengths, riskmap, field_) -> dict:
-    """The rows deformed with the bounds active from (coeffs, lengths): {row: feasible candidate}."""
+def _deformed_within_bounds(query, goals, starts, coeffs, lengths, riskmap, field_, rank) -> BatchOutcome:
+    """The rows deformed with the bounds active from (coeffs, lengths) until the exact check's
+    first yes for the nearest aim: `rank` (B,) is each row's aim (0: the target itself), and
+    once a row is accepted the rows of that aim and farther ones stop, while nearer aims go on
+    (only the nearest aim reached is taken). Taking the first answer rather than deforming every
+    heading to the end cut the bounded re-aim's time by a fifth on replans recorded in the Monte
+    Carlo study; 7 of 378 then chose another heading at the same aim, none a farther aim."""
     problem = BatchProblem(starts, goals, query.kappa_max, query.dkappa_max, field_)
 
     def accept(rows, c, S):  # the exact check, mid-optimisation (as planner.fan does)
@@ -354,9 +366,7 @@ def _reaimed_with_bounds(query, goals, starts, coeffs, lengths, riskmap, field_)
         return np.array([not v for v, _ in evaluate_batch(paths, riskmap, field_, query)], bool)
 
     order = max(REAIM_ORDER, coeffs.shape[1] - 1)
-    outcome = optimize_batch(problem, coeffs, lengths, order, accept, BOUNDED_SPACING_MM, BOUNDED_MAX_ITER)
-    return _feasible_rows(query, goals, starts, outcome.coeffs, outcome.length, np.flatnonzero(outcome.success),
-                          riskmap, field_, "re-aimed within the bounds")
+    return optimize_batch(problem, coeffs, lengths, order, accept, BOUNDED_SPACING_MM, BOUNDED_MAX_ITER, rank)
 
 
 def _feasible_rows(query, goals, starts, coeffs, lengths, rows, riskmap, field_, stage) -> dict:

@@ -11,6 +11,7 @@ from controllers.laws import ActuatorModel, LawState, offset_rate_command
 from controllers.laws3d import LawState3D, offset_rates_command
 from controllers.so3 import quat_to_matrix
 from controllers.reference import PathReference
+from controllers.tissue_gain import TissueFit
 
 
 REACHED = "reached the target's arc length"
@@ -43,6 +44,21 @@ class VersionedReference:
         return self
 
 
+def history_size(samples: int) -> int:
+    """The length of a PathTrackingController's "history" output that keeps `samples` samples."""
+    return TissueFit.VECTOR_SIZE + 1 + 3 * samples
+
+
+def read_history(vector) -> tuple[TissueFit, tuple]:
+    """(tissue fit, ((s [mm], e_y [mm], e_theta [rad]), ...) oldest first) from the vector of a
+    PathTrackingController's "history" output."""
+    n_fit = TissueFit.VECTOR_SIZE
+    values = list(vector)
+    k = int(values[n_fit])
+    flat = values[n_fit + 1 : n_fit + 1 + 3 * k]
+    return TissueFit.from_vector(values[:n_fit]), tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
+
+
 class PathTrackingController(LeafSystem):
     """Samples the tip pose and the offset every `period_s`, projects the tip onto the path and
     commands an offset rate [mm/s] from `law`, bounded by the governor (controllers.governor)
@@ -62,11 +78,18 @@ class PathTrackingController(LeafSystem):
     command does not jump), while the commands in flight are kept: the governor bounds the
     offset whatever the reference. With `keep_integral` (paths that branch off the current one at
     its reference state, planner.replan.ReplanSettings.start_from = "reference") the integral is
-    kept: it holds the tissue's gain compensation, and the errors carry over unchanged."""
+    kept: it holds the tissue's gain compensation, and the errors carry over unchanged.
+
+    With `history` K > 0 the state goes on with what the replanner reads at its events (output
+    "history", see read_history): the tissue fit of every sample so far (TissueFit.vector), the
+    number k <= K of samples kept, and the Frenet errors (s [mm], e_y [mm], e_theta [rad]) of the
+    last k samples on the current reference, oldest first; a new version starts them afresh.
+    Kept here, where they are computed every period anyway, the replanner needs no update of its
+    own state on the periods between its events."""
 
     def __init__(self, law, reference: PathReference, actuator: ActuatorModel, period_s: float,
                  bounds_mm: tuple[float, float] = (float("inf"), float("inf")), delay_steps: int = 0,
-                 replanning: bool = False, keep_integral: bool = False):
+                 replanning: bool = False, keep_integral: bool = False, history: int = 0):
         super().__init__()
         self.law, self.reference, self.actuator = law, reference, actuator
         self._bounds, self._period = bounds_mm, period_s
@@ -77,24 +100,30 @@ class PathTrackingController(LeafSystem):
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._reference = (self.DeclareAbstractInputPort(
             "reference", AbstractValue.Make(VersionedReference(reference, 0))) if replanning else None)
-        self._state = self.DeclareDiscreteState(3 + max(self._latency, 1))
+        self._control_size = 3 + max(self._latency, 1)
+        self._history = history
+        self._state = self.DeclareDiscreteState(self._control_size + (history_size(history) if history else 0))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("progress", 1, self._calc_progress,
                                      prerequisites_of_calc={self.xd_ticket()})
+        if history:
+            self.DeclareVectorOutputPort("history", history_size(history), self._calc_history,
+                                         prerequisites_of_calc={self.xd_ticket()})
 
     def _update(self, context, discrete_state):
         # Python floats throughout (numpy scalars are slow; the values are the same)
         x, y, theta = self._pose.Eval(context).tolist()
         offset = float(self._offset.Eval(context)[0])
-        s_prev, integral, version, *issued = context.get_discrete_state(self._state).get_value().tolist()
-        reference, act = self.reference, self.actuator
+        values = context.get_discrete_state(self._state).get_value().tolist()
+        s_prev, integral, version, *issued = values[: self._control_size]
+        reference, act, new_path = self.reference, self.actuator, False
         if self._reference is not None:
             current = self._reference.Eval(context)
             reference = current.reference
             if current.version != version:  # a new path from the measured tip: start it afresh
-                s_prev, version = 0.0, current.version
+                s_prev, version, new_path = 0.0, current.version, True
                 integral = integral if self._keep_integral else 0.0
             if current.gain_uncertainty is not None:
                 act = self._tightened(current.gain_uncertainty)
@@ -105,13 +134,28 @@ class PathTrackingController(LeafSystem):
         rate = governed_rate(rate, offset, self.in_flight(issued), self._period, act)
         ahead = s_prev + self.actuator.speed * self._period
         progress = ahead + PROGRESS_GAIN * (err.s - ahead)
+        history = self._next_history(values[self._control_size:], theta, offset, err, new_path) if self._history else ()
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            [progress, memory.integral, version, *issued[1:], rate])
+            [progress, memory.integral, version, *issued[1:], rate, *history])
         if progress >= reference.length - END_MARGIN_MM:
             return EventStatus.ReachedTermination(None, REACHED)  # None: a Python system crashes it
         if not (0.0 <= x < self._bounds[0] and 0.0 <= y < self._bounds[1]):
             return EventStatus.ReachedTermination(None, LEFT_MAP)
         return EventStatus.Succeeded()
+
+    def _next_history(self, history: list, theta: float, offset: float, err, new_path: bool) -> list:
+        """The history part of the state after this sample: the fit with it, and its errors on the
+        current reference appended (the oldest dropped beyond K), or none kept on a new path."""
+        n_fit = TissueFit.VECTOR_SIZE
+        fit = TissueFit.from_vector(history[:n_fit]).add(theta, offset, self.actuator.speed * self._period,
+                                                          self.actuator.k_offset)
+        k = int(history[n_fit])
+        window = [] if new_path else history[n_fit + 1 : n_fit + 1 + 3 * k] + [err.s, err.e_y, err.e_theta]
+        window = window[-3 * self._history :]
+        return [*fit.vector(), len(window) // 3, *window, *[0.0] * (3 * self._history - len(window))]
+
+    def _calc_history(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._control_size :])
 
     def _tightened(self, gain_uncertainty: float) -> ActuatorModel:
         """The actuator model whose clip covers `gain_uncertainty` (never looser than the design's),
@@ -126,7 +170,7 @@ class PathTrackingController(LeafSystem):
         return list(issued) if self._latency else []
 
     def _calc_rate(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[-1])
+        output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[self._control_size - 1])
 
     def _calc_progress(self, context, output: BasicVector):
         output.SetAtIndex(0, context.get_discrete_state(self._state).get_value()[0])

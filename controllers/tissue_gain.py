@@ -76,6 +76,21 @@ class TissueFit:
                 TT + t * t)
         return TissueFit(sums, phi, s, offset, theta0, t)
 
+    VECTOR_SIZE = 15
+
+    def vector(self) -> list[float]:
+        """The fit as VECTOR_SIZE floats (for a Drake discrete state; `from_vector` reads it back)."""
+        started = self.offset is not None
+        return [*self.sums, self.phi, self.s, self.offset if started else 0.0, self.theta0 if started else 0.0, self.t]
+
+    @staticmethod
+    def from_vector(v) -> "TissueFit":
+        """The fit that `vector` wrote (v: VECTOR_SIZE floats)."""
+        v = list(v)
+        if v[0] == 0.0:  # no sample yet
+            return TissueFit()
+        return TissueFit(tuple(v[:10]), v[10], v[11], v[12], v[13], v[14])
+
     def estimate(self, min_length_mm: float = MIN_FIT_MM) -> TissueEstimate | None:
         """The fitted (g, kappa_d) with their covariance, or None before `min_length_mm` of
         insertion or while the offset has not moved enough to tell the gain from kappa_d."""

@@ -72,7 +72,8 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         "controller", PathTrackingController(law, reference, actuator, period_s, bounds_mm, steps,
                                              replanning=replanning is not None,
                                              keep_integral=replanning is not None
-                                             and replanning.settings.start_from == "reference"))
+                                             and replanning.settings.start_from == "reference",
+                                             history=replanning.settings.pose_window if replanning is not None else 0))
     sensor, pose_port = add_sensor(builder, PoseSensor, true_pose, disturbances, period_s, duration_s)
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     replanner = None
@@ -84,6 +85,7 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
         builder.Connect(pose_port, replanner.GetInputPort("tip_pose"))
         builder.Connect(offset, replanner.GetInputPort("offset"))
         builder.Connect(controller.GetOutputPort("progress"), replanner.GetInputPort("progress"))
+        builder.Connect(controller.GetOutputPort("history"), replanner.GetInputPort("history"))
         builder.Connect(replanner.GetOutputPort("reference"), controller.GetInputPort("reference"))
     command = connect_actuation(builder, controller, plant, period_s, steps, offset)
     loggers = {"state": LogVectorOutput(plant.GetOutputPort("state"), builder, period_s),

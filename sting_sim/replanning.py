@@ -26,10 +26,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from controllers.reference import PathReference
-from controllers.systems import VersionedReference
+from controllers.systems import VersionedReference, history_size, read_history
 from controllers.tissue_gain import TissueFit, covering_gain_uncertainty, reachable_kappa
 from planner.curvature_path import CurvaturePath
 from planner.fan import PlanQuery
@@ -61,9 +61,7 @@ class ReplannerState:
     next_observation: int  # index of the next imaging observation
     next_due_mm: float  # insertion depth of the next scheduled replan
     records: tuple  # one dict per replan (sim.json "replans")
-    window: tuple = ()  # (s, e_y, e_theta) of the last tracker samples on the current path
     failed_at: tuple | None = None  # the estimate the full planner last failed for
-    tissue: TissueFit = TissueFit()  # the tissue's offset-to-curvature map, fitted from every sample
     followed: tuple = ()  # (t [s], PathReference) of every replanned path, for scoring
 
     def __copy__(self):
@@ -79,7 +77,10 @@ class ReplannerState:
 
 class Replanner(LeafSystem):
     """Inputs: tip_pose (measured x, y, theta), offset [mm], progress [mm] on the current path
-    (the controller's). Output: reference (a VersionedReference). Periodic at `period_s`."""
+    and history (the tissue fit and the last tracker samples' errors, both up to the previous
+    sample: controllers.systems.read_history), all from the controller. Output: reference (a
+    VersionedReference). Periodic at `period_s`; it changes its state only on the periods an
+    observation or a scheduled replan is due (`due`)."""
 
     def __init__(self, setup: ReplanSetup, reference: PathReference, k_offset: float, speed_mm_s: float,
                  period_s: float):
@@ -88,6 +89,7 @@ class Replanner(LeafSystem):
         self._pose = self.DeclareVectorInputPort("tip_pose", 3)
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._progress = self.DeclareVectorInputPort("progress", 1)
+        self._history = self.DeclareVectorInputPort("history", history_size(setup.settings.pose_window))
         first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
                                0, setup.settings.every_mm, ())
         # one abstract state: Drake copies each (copy.deepcopy) twice per unrestricted update
@@ -98,13 +100,27 @@ class Replanner(LeafSystem):
 
     def _update(self, context, state):
         old = context.get_abstract_state(int(self._state)).get_value()
-        new = self.step(old, context.get_time(), self._pose.Eval(context), float(self._offset.Eval(context)[0]),
-                        float(self._progress.Eval(context)[0]))
-        if new is not old:
-            state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        t = context.get_time()
+        if not self.due(old, t):
+            return EventStatus.DidNothing()  # Drake then skips copying the state back
+        tissue, window = read_history(self._history.Eval(context))
+        new = self.step(old, t, self._pose.Eval(context), float(self._offset.Eval(context)[0]),
+                        float(self._progress.Eval(context)[0]), tissue, window)
+        state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        return EventStatus.Succeeded()
 
-    def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float) -> ReplannerState:
-        """The state after the sample at time t [s]: observations taken, and a replan if due."""
+    def due(self, st: ReplannerState, t: float) -> bool:
+        """Whether the sample at time t [s] brings an observation or reaches a scheduled replan:
+        on every other period `step` would leave the state as it is."""
+        depth = self._speed * t
+        return (st.next_observation * self.setup.imaging.every_mm <= depth + 1e-9
+                or (self.setup.settings.every_mm > 0 and depth >= st.next_due_mm - 1e-9))
+
+    def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float, tissue: TissueFit,
+             window: tuple) -> ReplannerState:
+        """The state after the sample at time t [s]: observations taken, and a replan if due.
+        `tissue` and `window` are the fit and the (s, e_y, e_theta) of the last samples on the
+        current path up to the previous sample (the controller's history); this one is added."""
         setup = self.setup
         depth = self._speed * t
         k, observations = st.next_observation, st.observations
@@ -116,8 +132,8 @@ class Replanner(LeafSystem):
         path, reference = st.path, st.current.reference
         x, y, theta = pose.tolist()
         err = reference.errors(x, y, theta, float(progress))
-        window = (st.window + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
-        tissue = st.tissue.add(theta, float(offset), self._speed * self._period, self._k_offset)
+        window = (tuple(window) + ((err.s, err.e_y, err.e_theta),))[-setup.settings.pose_window:]
+        tissue = tissue.add(theta, float(offset), self._speed * self._period, self._k_offset)
         estimate, current = st.estimate, st.current
         if new_estimate and setup.settings.tissue_estimate:
             current = self.covering(current, tissue)
@@ -135,7 +151,7 @@ class Replanner(LeafSystem):
             if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
                 next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
             return replace(st, current=current, estimate=estimate, observations=observations, next_observation=k,
-                           window=window, next_due_mm=next_due, tissue=tissue)
+                           next_due_mm=next_due)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
         on_path = (*reference.point(s_hat), float(path.theta(s_hat)))
         if setup.settings.start_from == "reference":  # a branch of the current path: the tracker keeps its errors
@@ -156,7 +172,6 @@ class Replanner(LeafSystem):
                   "tissue": None if fitted is None else {"gain": fitted.gain, "kappa_d": fitted.kappa_d}}
         theta_T, followed = st.theta_T, st.followed
         if outcome.path is not None:
-            window = ()
             current = VersionedReference(PathReference(outcome.path), current.version + 1, current.gain_uncertainty)
             followed += ((float(t), current.reference),)
             theta_T = outcome.theta_T
@@ -164,7 +179,7 @@ class Replanner(LeafSystem):
                           theta_T=float(theta_T), version=current.version, aim_fraction=outcome.fraction,
                           aimed_at=[float(v) for v in outcome.path.end_state()[:2]])
         return ReplannerState(current, theta_T, estimate, observations, k, float(next_due), st.records + (record,),
-                              window, failed_at, tissue, followed=followed)
+                              failed_at, followed)
 
     def covering(self, current: VersionedReference, tissue: TissueFit) -> VersionedReference:
         """`current` asking the governor to cover the gain uncertainty the tissue fit calls for

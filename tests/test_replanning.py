@@ -11,11 +11,14 @@ import pytest
 from controllers.reference import PathReference
 from planner import Workspace, plan
 from planner.curvature_path import CurvaturePath, polyval, shifted_coeffs
+from planner.batch_optimize import optimize_batch
 from planner.optimize import polish_batch
 from planner.replan import (ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
                             replan_reason, smooth_polish)
 from sting_sim.diagram import Disturbances
-from sting_sim.replanning import make_setup
+from controllers.systems import read_history
+from controllers.tissue_gain import TissueFit
+from sting_sim.replanning import Replanner, make_setup
 from sting_sim.run import RunConfig, actuator_model, simulate
 from sting_sim.scoring import score
 from tests.conftest import ROOT, assert_one_line_error
@@ -31,10 +34,10 @@ def planned():
     return ws, query, plan(query, ws).selected_candidate
 
 
-def run(every, dist=Disturbances(), shift=SHIFT, sigma=0.3, controller="chained", start="reference"):
+def run(every, dist=Disturbances(), shift=SHIFT, sigma=0.3, controller="chained", start="reference", observe=5.0):
     ws, query, chosen = planned()
     probe = ws.probe
-    setup = make_setup(query, ws.riskmap, ws.field, probe, chosen.path, chosen.theta_T, shift, every, 5.0, sigma,
+    setup = make_setup(query, ws.riskmap, ws.field, probe, chosen.path, chosen.theta_T, shift, every, observe, sigma,
                        dist.seed, start)
     ref = PathReference(chosen.path)
     log = simulate(chosen.path, probe, ws.riskmap.grid, RunConfig(controller=controller), dist, ref, setup)
@@ -134,6 +137,40 @@ def test_an_estimate_out_of_reach_is_approached_as_far_as_the_bounds_allow():
 
 # --- the closed loop -----------------------------------------------------------------------------
 
+@pytest.mark.parametrize("dx", [-0.5, -1.0, -2.0])
+def test_the_bounded_re_aim_stops_at_its_first_answer_for_the_nearest_aim(monkeypatch, dx):
+    """The bounded re-aim deforms rows aimed at the estimate and at points short of it; only the
+    nearest aim reached is taken, so rows stop once a row of their aim or a nearer one is
+    accepted: the same aim as deforming every row to the end, feasible, in fewer iterations."""
+    import planner.replan as replanning
+
+    world, chosen, tip = branch(10.0)
+    target = np.array(world.query.target[:2]) + (dx, 0.0)
+    iterations = {}
+
+    def counted(key, keep_rank):
+        def optimize(*args):
+            outcome = optimize_batch(*args[:-1], args[-1] if keep_rank else None)
+            iterations[key] = int(outcome.nit.sum())
+            return outcome
+        return optimize
+
+    outcomes = {}
+    for key, keep_rank in (("first answer", True), ("to the end", False)):
+        monkeypatch.setattr(replanning, "optimize_batch", counted(key, keep_rank))
+        outcomes[key] = replan(world, ReplanSettings(every_mm=5.0), tip, target, chosen.path, 10.0, chosen.theta_T)
+    first, full = outcomes.values()
+    assert first.status == full.status == "replanned" and first.fraction == full.fraction
+    assert first.stage == full.stage and first.stage.startswith("re-aimed within the bounds")
+    assert iterations["first answer"] <= 0.9 * iterations["to the end"]
+    aim = np.array(chosen.path.end_state()[:2]) + first.fraction * (target - chosen.path.end_state()[:2])
+    assert np.hypot(*(first.path.end_state()[:2] - aim)) <= 1e-6
+    k, dk = first.path.curvature_bounds()
+    assert k <= world.query.kappa_max and dk <= world.query.dkappa_max
+    samples = first.path.sample(0.25)
+    assert world.field.distance_at(samples.x, samples.y).min() >= first.clearance_mm
+
+
 def test_a_3mm_brain_shift_is_reached_within_1mm_with_replanning_and_missed_without():
     _, pre, _ = run(0.0)
     log, on, _ = run(5.0)
@@ -194,6 +231,46 @@ def test_each_replan_from_the_reference_branches_off_the_path_followed_with_its_
         bound = ws.query().kappa_max if r["kappa_bound"] is None else max(r["kappa_bound"], abs(r["tip"][3]))
         assert previous.coeffs[0] == r["tip"][3] and previous.curvature_bounds()[0] <= bound * (1 + 1e-9)
         assert previous.curvature_bounds()[0] < ws.probe.kappa_max_per_mm
+
+
+class _CheckedReplanner(Replanner):
+    """A Replanner that also keeps the tissue fit and the error window itself, from every sample
+    (as it did before the controller kept them), and counts where they differ from the
+    controller's history at its events."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.own = (TissueFit(), ())
+        self.events = self.mismatches = 0
+
+    def _update(self, context, state):
+        old = context.get_abstract_state(int(self._state)).get_value()
+        x, y, theta = self._pose.Eval(context).tolist()
+        offset = float(self._offset.Eval(context)[0])
+        fit, window = self.own
+        if self.due(old, context.get_time()):
+            self.events += 1
+            self.mismatches += read_history(self._history.Eval(context)) != (fit, window)
+        err = old.current.reference.errors(x, y, theta, float(self._progress.Eval(context)[0]))
+        window = (window + ((err.s, err.e_y, err.e_theta),))[-self.setup.settings.pose_window:]
+        fit = fit.add(theta, offset, self._speed * self._period, self._k_offset)
+        status = super()._update(context, state)
+        new = state.get_abstract_state(int(self._state)).get_value()
+        self.own = (fit, () if new.current.version != old.current.version else window)
+        return status
+
+
+def test_the_history_the_replanner_reads_from_the_controller_is_every_sample_it_would_have_kept(monkeypatch):
+    """The replanner acts only on due periods; the tissue fit and the errors of the last samples
+    on the current path, which need every sample, come from the controller's state: at every
+    event they equal (to the bit) what the replanner would have folded from every sample itself.
+    Images every 0.3 mm bring events within a window's length (20 samples, 1 mm) of a replan."""
+    made = []
+    monkeypatch.setattr("sting_sim.replanning.Replanner", lambda *a: made.append(_CheckedReplanner(*a)) or made[-1])
+    dist = Disturbances(gain_error=-0.15, noise_mm=0.5, noise_deg=1.0, delay_s=0.1, seed=3)
+    log, m, _ = run(5.0, dist, observe=0.3)
+    checked = made[0]
+    assert checked.events >= 250 and checked.mismatches == 0 and m["replans"] >= 5
 
 
 @pytest.mark.parametrize("gain", [-0.2, 0.2])

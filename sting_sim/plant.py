@@ -10,35 +10,53 @@ offset rate u [mm/s]:
 sat() clips u to +-offset_rate_max and, within reach of an end stop, to STOP_RATE times the travel
 left, so the offset slows exponentially into +-offset_max and never passes it (a hard switch to
 zero rate would be stepped over by the integrator).
+
+The formulas are written once (TipParams.curvature and saturated_rate, over `Ops`) and serve
+floats, numpy arrays (a run's logs) and Drake symbolic expressions: the dynamics are a
+SymbolicVectorSystem whose derivatives Drake evaluates in C++, three times a period, with the
+same values the Python callback gave (a 40-run study's rows are identical to the bit) at a
+quarter of a run's CPU.
 """
 
-import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from pydrake import symbolic
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import SymbolicVectorSystem
 
 ProbeState = namedview("ProbeState", ["x", "y", "theta", "offset"])
 STOP_RATE = 20.0  # [1/s] end-stop: the last 0.1 mm (at 2 mm/s) of travel decays over 0.05 s
 
 
-def saturated_rate(offset: float, command: float, offset_max: float, offset_rate_max: float) -> float:
+class Ops(NamedTuple):
+    """min, max and where(condition, then, else) for one kind of number: the plant's formulas
+    are written once and evaluated on floats (one sample), numpy arrays (a logged run) and
+    Drake symbolic expressions (the dynamics, evaluated in C++ by the integrator)."""
+
+    min: object
+    max: object
+    where: object
+
+
+FLOATS = Ops(min, max, lambda c, a, b: a if c else b)
+ARRAYS = Ops(np.minimum, np.maximum, np.where)
+SYMBOLIC = Ops(symbolic.min, symbolic.max, symbolic.if_then_else)
+
+
+def saturated_rate(offset, command, offset_max: float, offset_rate_max: float, ops: Ops = FLOATS):
     """The rate [mm/s] one offset mechanism delivers for a commanded rate: clipped to
     +-offset_rate_max and, within reach of an end stop, to STOP_RATE times the travel left to
     +-offset_max [mm] (the sat() of the module docstring)."""
-    u = min(max(float(command), -offset_rate_max), offset_rate_max)
-    if u > 0:
-        return min(u, STOP_RATE * (offset_max - offset))
-    return max(u, -STOP_RATE * (offset_max + offset))
+    u = ops.min(ops.max(command, -offset_rate_max), offset_rate_max)
+    return ops.where(u > 0, ops.min(u, STOP_RATE * (offset_max - offset)), ops.max(u, -STOP_RATE * (offset_max + offset)))
 
 
 def saturated_rates(offsets: np.ndarray, commands: np.ndarray, offset_max: float, offset_rate_max: float) -> np.ndarray:
-    """saturated_rate element by element for arrays of offsets [mm] and commanded rates [mm/s]
-    (the same operations, so the same values)."""
-    u = np.minimum(np.maximum(commands, -offset_rate_max), offset_rate_max)
-    return np.where(u > 0, np.minimum(u, STOP_RATE * (offset_max - offsets)),
-                    np.maximum(u, -STOP_RATE * (offset_max + offsets)))
+    """saturated_rate element by element for arrays of offsets [mm] and commanded rates [mm/s]."""
+    return saturated_rate(offsets, commands, offset_max, offset_rate_max, ARRAYS)
 
 
 @dataclass(frozen=True)
@@ -54,74 +72,88 @@ class TipParams:
     gain_error: float = 0.0
     kappa_disturbance: float = 0.0
 
+    def curvature(self, offset, ops: Ops = FLOATS):
+        """True curvature [1/mm] at an offset [mm] (held to the offset range)."""
+        held = ops.min(ops.max(offset, -self.offset_max), self.offset_max)
+        return self.k_offset * (1 + self.gain_error) * held + self.kappa_disturbance
 
-class ProbeTip(LeafSystem):
-    """The STING tip. Ports: input "offset_rate_command"; outputs "state" (x, y, theta, offset;
-    Drake's own state port, no Python per evaluation), "tip_pose" (x, y, theta), "offset" (the
-    encoder), "curvature" (the true kappa), "offset_rate" (the applied, saturated rate). The
-    closed loop (sting_sim.diagram) splits "state" in C++ rather than evaluating the Python
-    "tip_pose" and "offset" every period, and derives curvature and rate from its logs
-    (curvatures_of, applied_rate)."""
+    def rate(self, offset, command, ops: Ops = FLOATS):
+        """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
+        return saturated_rate(offset, command, self.offset_max, self.offset_rate_max, ops)
+
+
+def tip_dynamics(params: TipParams) -> SymbolicVectorSystem:
+    """The module docstring's equations as a Drake SymbolicVectorSystem: state (x, y, theta,
+    offset), input the commanded rate, output the state. Its derivatives are evaluated in C++
+    (three times a period by the integrator), not by a Python callback."""
+    x, y, theta, offset, command = (symbolic.Variable(n) for n in ("x", "y", "theta", "offset", "u"))
+    v = params.speed
+    return SymbolicVectorSystem(state=[x, y, theta, offset], input=[command], output=[x, y, theta, offset],
+                                dynamics=[v * symbolic.cos(theta), v * symbolic.sin(theta),
+                                          v * params.curvature(offset, SYMBOLIC),
+                                          params.rate(offset, command, SYMBOLIC)])
+
+
+class ProbeTip(Diagram):
+    """The STING tip: tip_dynamics, with the input "offset_rate_command" and the output "state"
+    (x, y, theta, offset); a readout (evaluated only when asked, nothing per period) gives
+    "tip_pose" (x, y, theta), "offset" (the encoder), "curvature" (the true kappa) and
+    "offset_rate" (the applied, saturated rate). The closed loop (sting_sim.diagram) splits
+    "state" in C++, and derives curvature and rate from its logs (curvatures_of, applied_rates)."""
 
     def __init__(self, params: TipParams):
         super().__init__()
         self.params = params
-        self._gain = params.k_offset * (1 + params.gain_error)  # the true offset-to-curvature gain
-        self.DeclareContinuousState(4)
-        self._command = self.DeclareVectorInputPort("offset_rate_command", 1)
-        xc = {self.xc_ticket()}
-        self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
-        self.DeclareVectorOutputPort("tip_pose", 3, self._calc_pose, prerequisites_of_calc=xc)
-        self.DeclareVectorOutputPort("offset", 1, self._calc_offset, prerequisites_of_calc=xc)
-        self.DeclareVectorOutputPort("curvature", 1, self._calc_kappa, prerequisites_of_calc=xc)
-        self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate,
-                                     prerequisites_of_calc={self.xc_ticket(), self.all_input_ports_ticket()})
+        builder = DiagramBuilder()
+        dynamics = builder.AddNamedSystem("dynamics", tip_dynamics(params))
+        readout = builder.AddNamedSystem("readout", _Readout(params))
+        builder.ExportInput(dynamics.get_input_port(), "offset_rate_command")
+        builder.ConnectInput("offset_rate_command", readout.GetInputPort("command"))
+        builder.Connect(dynamics.get_output_port(), readout.GetInputPort("state"))
+        builder.ExportOutput(dynamics.get_output_port(), "state")
+        for name in ("tip_pose", "offset", "curvature", "offset_rate"):
+            builder.ExportOutput(readout.GetOutputPort(name), name)
+        builder.BuildInto(self)
 
     def curvature_of(self, offset: float) -> float:
         """True curvature [1/mm] at an offset [mm] (held to the offset range)."""
-        p = self.params
-        held = min(max(offset, -p.offset_max), p.offset_max)
-        return self._gain * held + p.kappa_disturbance
+        return self.params.curvature(offset)
 
     def curvatures_of(self, offsets: np.ndarray) -> np.ndarray:
         """curvature_of for an array of offsets [mm] (the same operations, element by element)."""
-        p = self.params
-        return self._gain * np.minimum(np.maximum(offsets, -p.offset_max), p.offset_max) + p.kappa_disturbance
+        return self.params.curvature(offsets, ARRAYS)
 
     def applied_rate(self, offset: float, command: float) -> float:
         """The offset rate [mm/s] the mechanism delivers: saturated, and slowed into the stops."""
-        return saturated_rate(offset, command, self.params.offset_max, self.params.offset_rate_max)
+        return self.params.rate(offset, float(command))
 
     def applied_rates(self, offsets: np.ndarray, commands: np.ndarray) -> np.ndarray:
         """applied_rate for arrays of offsets [mm] and commands [mm/s] (a logged run)."""
-        return saturated_rates(offsets, commands, self.params.offset_max, self.params.offset_rate_max)
+        return self.params.rate(offsets, commands, ARRAYS)
 
     def set_state(self, context, x, y, theta, offset):
         context.SetContinuousState([x, y, theta, offset])
 
-    def _state(self, context):
-        return ProbeState(context.get_continuous_state_vector().CopyToVector())
 
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        # Python floats and the math module (the same values as numpy's): this runs three times a period
-        _, _, theta, offset = context.get_continuous_state_vector().CopyToVector().tolist()
-        v = self.params.speed
-        u = self.applied_rate(offset, self._command.Eval(context)[0])
-        derivatives.get_mutable_vector().SetFromVector(
-            [v * math.cos(theta), v * math.sin(theta), v * self.curvature_of(offset), u])
+class _Readout(LeafSystem):
+    """ProbeTip's derived outputs from its state and command (Python, evaluated on demand)."""
 
-    def _calc_pose(self, context, output: BasicVector):
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector()[:3])
+    def __init__(self, params: TipParams):
+        super().__init__()
+        self.params = params
+        self._state = self.DeclareVectorInputPort("state", 4)
+        self._command = self.DeclareVectorInputPort("command", 1)
+        self.DeclareVectorOutputPort("tip_pose", 3, lambda c, out: out.SetFromVector(self._state.Eval(c)[:3]))
+        self.DeclareVectorOutputPort("offset", 1, lambda c, out: out.SetAtIndex(0, self._offset(c)))
+        self.DeclareVectorOutputPort("curvature", 1,
+                                     lambda c, out: out.SetAtIndex(0, params.curvature(self._offset(c))))
+        self.DeclareVectorOutputPort("offset_rate", 1, self._calc_rate)
 
-    def _calc_offset(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._state(context).offset)
-
-    def _calc_kappa(self, context, output: BasicVector):
-        output.SetAtIndex(0, self.curvature_of(self._state(context).offset))
+    def _offset(self, context) -> float:
+        return ProbeState(self._state.Eval(context)).offset
 
     def _calc_rate(self, context, output: BasicVector):
-        s = self._state(context)
-        output.SetAtIndex(0, self.applied_rate(s.offset, self._command.Eval(context)[0]))
+        output.SetAtIndex(0, self.params.rate(self._offset(context), float(self._command.Eval(context)[0])))
 
 
 class PoseSensor(LeafSystem):

@@ -63,10 +63,19 @@ class LawState:
     integral: float = 0.0
 
 
-def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float) -> None:
-    """Anti-windup by conditional integration: the integral stops while the command is clipped."""
+# The integral is there to learn what the tissue leaves (its gain error eps kappa_ref and an
+# additive curvature), whose steady lateral error under the proportional terms is a fraction of
+# this; a registration error of a millimetre integrated at full weight winds it up instead (25 mm²
+# by 25 mm of insertion, 3e-3 /mm of command at omega = 0.05) and the law overshoots into a heading
+# error that, on a plan's hardest bend in soft tissue, only the clip's last margin can take out.
+INTEGRAL_BAND_MM = 0.05
+
+
+def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float, band: float) -> None:
+    """Anti-windup by conditional integration: the integral stops while the command is clipped,
+    and it integrates e_y held to +-band [mm] (a large error is the proportional terms' work)."""
     if not saturated:
-        state.integral = clamp(state.integral + e_y * ds, limit)
+        state.integral = clamp(state.integral + clamp(e_y, band) * ds, limit)
 
 
 @dataclass(frozen=True)
@@ -87,16 +96,18 @@ class FrenetPI:
     """kappa = kappa_ref - k_theta e_theta - k_y e_y - k_i int e_y ds: the linearised kinematics
     de_y/ds = e_theta, de_theta/ds = kappa - kappa_ref get a triple pole at -omega [rad/mm]
     (k_theta = 3 omega, k_y = 3 omega², k_i = omega³); the integral removes the offset a tissue
-    gain error leaves, with anti-windup."""
+    gain error leaves, with anti-windup, integrating e_y held to +-integral_band_mm [mm]
+    (INTEGRAL_BAND_MM)."""
 
     omega: float = 0.05
+    integral_band_mm: float = INTEGRAL_BAND_MM
     name: str = "pi"
 
     def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
         w = self.omega
         kappa = err.kappa_ref - 3 * w * err.e_theta - 3 * w * w * err.e_y - w**3 * state.integral
         saturated = abs(kappa) >= act.kappa_command_max
-        _integrate(state, err.e_y, ds, saturated, limit=act.kappa_command_max / w**3)
+        _integrate(state, err.e_y, ds, saturated, act.kappa_command_max / w**3, self.integral_band_mm)
         return kappa
 
     def gains(self) -> dict:
@@ -109,9 +120,11 @@ class ChainedForm:
     """Samson's path-following law in chained form (the family used on STING by Ko, Frasson and
     Rodriguez y Baena, T-RO 2011): z2 = e_y, z3 = (1 - kappa_ref e_y) tan e_theta, with
     dz2/ds = z3 and dz3/ds = w2; w2 = -k2 z2 - k3 z3 - k_i int z2 ds, mapped back exactly to the
-    curvature. Gains from a triple pole at -omega [rad/mm]."""
+    curvature. Gains from a triple pole at -omega [rad/mm]; the integral takes e_y held to
+    +-integral_band_mm [mm] (INTEGRAL_BAND_MM), so that a registration error does not wind it up."""
 
     omega: float = 0.05
+    integral_band_mm: float = INTEGRAL_BAND_MM
     name: str = "chained"
 
     def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
@@ -125,7 +138,7 @@ class ChainedForm:
         cos2 = cos**2
         kappa = ((w2 + (dkr * ey + kr * tan * one) * tan) * cos2 / one + kr) * cos / one
         saturated = abs(kappa) >= act.kappa_command_max
-        _integrate(state, ey, ds, saturated, limit=act.kappa_command_max / w**3)
+        _integrate(state, ey, ds, saturated, act.kappa_command_max / w**3, self.integral_band_mm)
         return float(kappa)
 
     def gains(self) -> dict:

@@ -38,7 +38,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from controllers.laws import ActuatorModel, ChainedForm, FrenetPI, clamp
+from controllers.laws import INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, FrenetPI, clamp
 from controllers.reference3d import RMFError
 
 MIN_COS = 0.2  # chained form only while the tip heads forward within ~78 deg of the path
@@ -61,10 +61,12 @@ def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v if n <= limit else v * (limit / n)
 
 
-def _integrate(state: LawState3D, e: np.ndarray, ds: float, saturated: bool, limit: float) -> None:
-    """Anti-windup by conditional integration: the integral stops while the command is clipped."""
+def _integrate(state: LawState3D, e: np.ndarray, ds: float, saturated: bool, limit: float, band: float) -> None:
+    """Anti-windup by conditional integration: the integral stops while the command is clipped,
+    and it integrates the lateral error vector held to norm <= band [mm] (as in 2-D:
+    controllers.laws.INTEGRAL_BAND_MM)."""
     if not saturated:
-        state.integral = clip_norm(state.integral + e * ds, limit)
+        state.integral = clip_norm(state.integral + clip_norm(e, band) * ds, limit)
 
 
 def _roll_block_inverse(Q: np.ndarray) -> np.ndarray:
@@ -116,7 +118,7 @@ class _PlaneGains:
         """`kappa`, after integrating the lateral error over ds [mm] unless |kappa| is at the
         command limit (anti-windup, as in 2-D)."""
         saturated = float(np.hypot(*kappa)) >= act.kappa_command_max
-        _integrate(state, err.e, ds, saturated, limit=act.kappa_command_max / self._gains["k_i"])
+        _integrate(state, err.e, ds, saturated, act.kappa_command_max / self._gains["k_i"], self.integral_band_mm)
         return kappa
 
 
@@ -125,6 +127,7 @@ class FrenetPI3D(_PlaneGains):
     """FrenetPI per plane in the path frame, rotated into the tip's body frame by the roll block."""
 
     omega: float = 0.05
+    integral_band_mm: float = INTEGRAL_BAND_MM
     name: str = "pi"
     planar: ClassVar[type] = FrenetPI
 
@@ -141,6 +144,7 @@ class ChainedForm3D(_PlaneGains):
     """The exact 3-D chained form of the module docstring, ChainedForm's gains per plane."""
 
     omega: float = 0.05
+    integral_band_mm: float = INTEGRAL_BAND_MM
     name: str = "chained"
     planar: ClassVar[type] = ChainedForm
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from controllers.laws import ActuatorModel, ChainedForm, Feedforward, FrenetPI, LawState, offset_rate_command
+from controllers.laws import (INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, Feedforward, FrenetPI, LawState,
+                              offset_rate_command)
 from controllers.reference import FrenetError, PathReference
 from planner.curvature_path import CurvaturePath
 from sting_sim.plant import ProbeTip, TipParams
@@ -79,6 +80,16 @@ def test_integral_stops_while_the_command_is_clipped():
     assert abs(kappa) > ACT.kappa_command_max and state.integral == 0.0
     FrenetPI().curvature(err(e_y=-0.01, kappa_ref=0.0), state, 0.05, ACT)
     assert state.integral == pytest.approx(-0.01 * 0.05)
+
+
+@pytest.mark.parametrize("law", [FrenetPI(), ChainedForm()])
+def test_a_registration_sized_error_is_integrated_no_faster_than_the_band(law):
+    state = LawState(integral=0.0)
+    kappa = law.curvature(err(e_y=-1.0, kappa_ref=0.0), state, 0.05, ACT)  # 1 mm off, within the clip
+    assert abs(kappa) < ACT.kappa_command_max and INTEGRAL_BAND_MM <= 0.1
+    assert state.integral == pytest.approx(-INTEGRAL_BAND_MM * 0.05)
+    law.curvature(err(e_y=0.5 * INTEGRAL_BAND_MM, kappa_ref=0.0), state, 0.05, ACT)  # within the band: all of it
+    assert state.integral == pytest.approx(-0.5 * INTEGRAL_BAND_MM * 0.05)
 
 
 def test_offset_rate_command_respects_both_limits():

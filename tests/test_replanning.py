@@ -208,6 +208,17 @@ def test_the_curvature_bound_holds_in_every_sample_with_replanning_under_gain_er
     assert m["bound_violations"] == 0 and m["replans"] >= 1
 
 
+def test_in_soft_tissue_a_registration_error_is_corrected_without_a_saturated_overshoot():
+    """Run 760 of the 1000-run study: a 1.1 mm registration error, tissue 17 % softer than nominal.
+    With the integral winding up on the full error (no controllers.laws.INTEGRAL_BAND_MM) the law
+    overshot to a 3.9 deg heading error on the way into the plan's hardest bend, which the clip
+    then took 40 mm to remove, and the tip ended 2.0 mm off the moved target here (0.61 mm now)."""
+    dist = Disturbances(gain_error=-0.17, noise_mm=0.5, noise_deg=1.0, delay_s=0.1,
+                        initial_error=(-1.14, 0.08, 0.005), seed=2086745235)
+    log, m, _ = run(5.0, dist, shift=(1.27, 0.07))
+    assert m["final_position_error_mm"] <= 0.8 and m["passed"] and m["bound_violations"] == 0
+
+
 # --- the command line ----------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -69,6 +69,11 @@ class LawState:
 # by 25 mm of insertion, 3e-3 /mm of command at omega = 0.05) and the law overshoots into a heading
 # error that, on a plan's hardest bend in soft tissue, only the clip's last margin can take out.
 INTEGRAL_BAND_MM = 0.05
+# Largest heading error [rad] the feedback steers to (1.5 deg): what it builds towards the path it
+# must take out again at the far side, and where that falls on a bend already near the clip (soft
+# tissue) only the clip's margin over the plan's curvature is left for it, 40 mm of insertion for
+# 4 deg at 1e-3 /mm. A 1 mm error still closes within 40 mm.
+HEADING_CAP_RAD = math.radians(1.5)
 
 
 def _integrate(state: LawState, e_y: float, ds: float, saturated: bool, limit: float, band: float) -> None:
@@ -97,15 +102,19 @@ class FrenetPI:
     de_y/ds = e_theta, de_theta/ds = kappa - kappa_ref get a triple pole at -omega [rad/mm]
     (k_theta = 3 omega, k_y = 3 omega², k_i = omega³); the integral removes the offset a tissue
     gain error leaves, with anti-windup, integrating e_y held to +-integral_band_mm [mm]
-    (INTEGRAL_BAND_MM)."""
+    (INTEGRAL_BAND_MM). Written as kappa = kappa_ref - k_theta (e_theta - theta_wanted), the
+    heading error theta_wanted = -(k_y e_y + k_i int) / k_theta it steers to is held to
+    +-heading_cap_rad (HEADING_CAP_RAD)."""
 
     omega: float = 0.05
     integral_band_mm: float = INTEGRAL_BAND_MM
+    heading_cap_rad: float = HEADING_CAP_RAD
     name: str = "pi"
 
     def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
         w = self.omega
-        kappa = err.kappa_ref - 3 * w * err.e_theta - 3 * w * w * err.e_y - w**3 * state.integral
+        wanted = clamp(-(w * err.e_y + w * w * state.integral / 3), self.heading_cap_rad)
+        kappa = err.kappa_ref - 3 * w * (err.e_theta - wanted)
         saturated = abs(kappa) >= act.kappa_command_max
         _integrate(state, err.e_y, ds, saturated, act.kappa_command_max / w**3, self.integral_band_mm)
         return kappa
@@ -121,10 +130,14 @@ class ChainedForm:
     Rodriguez y Baena, T-RO 2011): z2 = e_y, z3 = (1 - kappa_ref e_y) tan e_theta, with
     dz2/ds = z3 and dz3/ds = w2; w2 = -k2 z2 - k3 z3 - k_i int z2 ds, mapped back exactly to the
     curvature. Gains from a triple pole at -omega [rad/mm]; the integral takes e_y held to
-    +-integral_band_mm [mm] (INTEGRAL_BAND_MM), so that a registration error does not wind it up."""
+    +-integral_band_mm [mm] (INTEGRAL_BAND_MM), so that a registration error does not wind it up.
+    Written as w2 = -k3 (z3 - z3_wanted), the z3 it steers to, -(k2 z2 + k_i int) / k3, is held
+    to +-tan(heading_cap_rad) (HEADING_CAP_RAD), so that a correction builds no heading error
+    that a later bend near the clip cannot remove."""
 
     omega: float = 0.05
     integral_band_mm: float = INTEGRAL_BAND_MM
+    heading_cap_rad: float = HEADING_CAP_RAD
     name: str = "chained"
 
     def curvature(self, err: FrenetError, state: LawState, ds: float, act: ActuatorModel) -> float:
@@ -133,7 +146,8 @@ class ChainedForm:
         one = 1.0 - kr * ey
         tan, cos = float(np.tan(et)), math.cos(et)  # on floats (math.cos is numpy's cos; math.tan is not)
         z3 = one * tan
-        w2 = -3 * w * w * ey - 3 * w * z3 - w**3 * state.integral  # per unit of s-progress
+        z3_wanted = clamp(-(w * ey + w * w * state.integral / 3), math.tan(self.heading_cap_rad))
+        w2 = -3 * w * (z3 - z3_wanted)  # per unit of s-progress
         # dz3/ds_path = -(dkr ey + kr tan(et) one) tan(et) + one sec²(et) (kappa one / cos(et) - kr)
         cos2 = cos**2
         kappa = ((w2 + (dkr * ey + kr * tan * one) * tan) * cos2 / one + kr) * cos / one

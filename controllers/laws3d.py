@@ -38,7 +38,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from controllers.laws import INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, FrenetPI, clamp
+from controllers.laws import HEADING_CAP_RAD, INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, FrenetPI, clamp
 from controllers.reference3d import RMFError
 
 MIN_COS = 0.2  # chained form only while the tip heads forward within ~78 deg of the path
@@ -124,10 +124,12 @@ class _PlaneGains:
 
 @dataclass(frozen=True)
 class FrenetPI3D(_PlaneGains):
-    """FrenetPI per plane in the path frame, rotated into the tip's body frame by the roll block."""
+    """FrenetPI per plane in the path frame, rotated into the tip's body frame by the roll block;
+    the heading error vector it steers to held to norm <= heading_cap_rad, as in 2-D."""
 
     omega: float = 0.05
     integral_band_mm: float = INTEGRAL_BAND_MM
+    heading_cap_rad: float = HEADING_CAP_RAD
     name: str = "pi"
     planar: ClassVar[type] = FrenetPI
 
@@ -135,16 +137,19 @@ class FrenetPI3D(_PlaneGains):
         """The commanded body-frame curvature vector (kappa1, kappa2) [1/mm] for the RMF errors `err`
         after ds [mm] of progress."""
         g = self._gains
-        kappa_path = err.kappa_ref - g["k_theta"] * err.angular - g["k_y"] * err.e - g["k_i"] * state.integral
+        wanted = clip_norm(-(g["k_y"] * err.e + g["k_i"] * state.integral) / g["k_theta"], self.heading_cap_rad)
+        kappa_path = err.kappa_ref - g["k_theta"] * (err.angular - wanted)
         return self._integrated(_roll_block_inverse(err.Q) @ kappa_path, state, err, ds, act)
 
 
 @dataclass(frozen=True)
 class ChainedForm3D(_PlaneGains):
-    """The exact 3-D chained form of the module docstring, ChainedForm's gains per plane."""
+    """The exact 3-D chained form of the module docstring, ChainedForm's gains per plane; the z3
+    vector it steers to held to norm <= tan(heading_cap_rad), as in 2-D."""
 
     omega: float = 0.05
     integral_band_mm: float = INTEGRAL_BAND_MM
+    heading_cap_rad: float = HEADING_CAP_RAD
     name: str = "chained"
     planar: ClassVar[type] = ChainedForm
 
@@ -152,14 +157,16 @@ class ChainedForm3D(_PlaneGains):
         """The commanded body-frame curvature vector (kappa1, kappa2) [1/mm] for the RMF errors `err`
         after ds [mm] of progress."""
         g = self._gains
-        kappa = self.exact(err, state.integral, g)
+        kappa = self.exact(err, state.integral, g, math.tan(self.heading_cap_rad))
         if kappa is None:  # outside the chained form's domain: its linearisation
-            kappa = FrenetPI3D(self.omega).curvature(err, LawState3D(state.s, state.integral.copy()), 0.0, act)
+            kappa = FrenetPI3D(self.omega, heading_cap_rad=self.heading_cap_rad).curvature(
+                err, LawState3D(state.s, state.integral.copy()), 0.0, act)
         return self._integrated(kappa, state, err, ds, act)
 
     @staticmethod
-    def exact(err: RMFError, integral: np.ndarray, g: dict) -> np.ndarray | None:
-        """kappa = A^-1 (w - b), or None where the map is not defined (see the module docstring).
+    def exact(err: RMFError, integral: np.ndarray, g: dict, z3_cap: float = math.inf) -> np.ndarray | None:
+        """kappa = A^-1 (w - b), or None where the map is not defined (see the module docstring);
+        w = -k3 (z3 - z3_wanted), z3_wanted = -(k2 z2 + k_i int) / k3 held to norm <= z3_cap.
         Written out in scalars: numpy is slow on 2 x 2 arrays, and this runs every sample."""
         (c, m1, m2), (a1, q11, q12), (a2, q21, q22) = err.Q.tolist()
         e1, e2 = err.e.tolist()
@@ -171,8 +178,12 @@ class ChainedForm3D(_PlaneGains):
             return None
         r = rho / c
         k2, k3, ki = g["k2"], g["k3"], g["k_i"]
-        w1 = -k2 * e1 - k3 * r * a1 - ki * i1
-        w2 = -k2 * e2 - k3 * r * a2 - ki * i2
+        z1, z2 = -(k2 * e1 + ki * i1) / k3, -(k2 * e2 + ki * i2) / k3  # the z3 wanted
+        n = math.hypot(z1, z2)
+        if n > z3_cap:
+            z1, z2 = z1 * (z3_cap / n), z2 * (z3_cap / n)
+        w1 = -k3 * (r * a1 - z1)
+        w2 = -k3 * (r * a2 - z2)
         drho = -(dk1 * e1 + dk2 * e2) / r - (kr1 * a1 + kr2 * a2)
         ka = (kr1 * a1 + kr2 * a2) / c
         b1 = r * (drho * a1 / c - kr1 * c - a1 * ka)

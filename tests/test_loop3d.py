@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, assume, given, settings, strategies as st
 import controllers.systems
 from controllers.governor import governed_rate, governed_rates, latency_periods, offset_clip, predicted_offsets
 from controllers.laws import ChainedForm, LawState
-from controllers.laws3d import LAWS3D, ChainedForm3D, LawState3D
+from controllers.laws3d import LAWS3D, ChainedForm3D, LawState3D, clip_norm
 from controllers.reference import FrenetError
 from controllers.reference3d import PathReference3D, RMFError
 from controllers.so3 import (exp_so3, log_so3, matrix_to_quat, quat_exp, quat_multiply, quat_to_matrix,
@@ -208,7 +208,8 @@ def test_the_3d_chained_form_makes_each_lateral_error_a_double_integrator_at_any
     d = 0.02
     (sm, em, zm), (s_, _, z_), (sp, ep, zp) = z(-d), z(0.0), z(d)
     dz3 = ((zp - z_) / (sp - s_) * (s_ - sm) + (z_ - zm) / (s_ - sm) * (sp - s_)) / (sp - sm)
-    w = -g["k2"] * err.e - g["k3"] * z_
+    wanted = clip_norm(-g["k2"] * err.e / g["k3"], math.tan(law.heading_cap_rad))  # the z3 steered to
+    w = -g["k3"] * (z_ - wanted)
     assert np.allclose((ep - em) / (sp - sm), z_, atol=1e-6)  # dz2/ds = z3
     assert np.allclose(dz3, w, rtol=2e-3, atol=2e-7), (dz3, w)
 
@@ -279,7 +280,7 @@ def test_the_governors_prediction_is_the_realised_offset_vector_and_it_holds_the
 
     monkeypatch.setattr(controllers.systems, "governed_rates", spy)
     dist = Disturbances3D(gain_error=-U, noise_mm=noise, noise_deg=2 * noise, delay_s=delay_s,
-                          initial_error=(0.3, -0.3, 0.2, 0.05, 0.02, -0.02), seed=5)
+                          initial_error=(0.3, -0.3, 0.2, 0.05, 0.06, -0.06), seed=5)  # headings that reach the clip
     log, m = run(TIGHT, "chained", dist, omega=0.3)
     lag = latency_periods(round(delay_s / H))
     n = len(log.t) - lag

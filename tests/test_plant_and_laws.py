@@ -1,11 +1,13 @@
 """The probe-tip plant and each control law on their own (no closed loop)."""
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from controllers.laws import (INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, Feedforward, FrenetPI, LawState,
-                              offset_rate_command)
+from controllers.laws import (HEADING_CAP_RAD, INTEGRAL_BAND_MM, ActuatorModel, ChainedForm, Feedforward, FrenetPI,
+                              LawState, offset_rate_command)
 from controllers.reference import FrenetError, PathReference
 from planner.curvature_path import CurvaturePath
 from sting_sim.plant import ProbeTip, TipParams
@@ -90,6 +92,15 @@ def test_a_registration_sized_error_is_integrated_no_faster_than_the_band(law):
     assert state.integral == pytest.approx(-INTEGRAL_BAND_MM * 0.05)
     law.curvature(err(e_y=0.5 * INTEGRAL_BAND_MM, kappa_ref=0.0), state, 0.05, ACT)  # within the band: all of it
     assert state.integral == pytest.approx(-0.5 * INTEGRAL_BAND_MM * 0.05)
+
+
+@pytest.mark.parametrize("law", [FrenetPI(), ChainedForm()])
+def test_a_large_lateral_error_is_closed_at_no_more_than_the_heading_cap(law):
+    at_cap = law.curvature(err(e_y=-1.0, e_theta=HEADING_CAP_RAD, kappa_ref=0.0), LawState(), 0.05, ACT)
+    assert at_cap == pytest.approx(0.0, abs=1e-15)  # already heading back at the cap: no more turning
+    below = law.curvature(err(e_y=-1.0, e_theta=0.5 * HEADING_CAP_RAD, kappa_ref=0.0), LawState(), 0.05, ACT)
+    beyond = law.curvature(err(e_y=-1.0, e_theta=1.5 * HEADING_CAP_RAD, kappa_ref=0.0), LawState(), 0.05, ACT)
+    assert below > 0.0 > beyond and HEADING_CAP_RAD <= math.radians(2.0)
 
 
 def test_offset_rate_command_respects_both_limits():

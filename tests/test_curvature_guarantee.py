@@ -167,10 +167,13 @@ def test_the_governors_prediction_is_the_realised_offset(monkeypatch, delay_s):
         return governed
 
     monkeypatch.setattr(controllers.systems, "governed_rate", spy)
-    # omega 0.3: a bandwidth that drives the offset into the clip at every delay (with the progress
-    # filtered, controllers.systems.PROGRESS_GAIN, omega 0.1 no longer does without a delay)
-    log, m = run("default", "chained", Disturbances(gain_error=U, noise_mm=1.0, noise_deg=2.0, delay_s=delay_s, seed=2),
-                 omega=0.3)
+    # omega 0.3 and a 3.4 deg registration error: they drive the offset into the clip at every delay
+    # (with the progress filtered, controllers.systems.PROGRESS_GAIN, omega 0.1 no longer does
+    # without a delay; with the law's heading cap, controllers.laws.HEADING_CAP_RAD, the noise alone
+    # no longer does)
+    dist = Disturbances(gain_error=U, noise_mm=1.0, noise_deg=2.0, delay_s=delay_s, initial_error=(0.0, 0.0, -0.06),
+                        seed=2)
+    log, m = run("default", "chained", dist, omega=0.3)
     lag = latency_periods(round(delay_s / H))
     n = len(log.offset) - lag
     assert np.abs(np.array(predictions[:n]) - log.offset[lag:]).max() <= 1e-9

@@ -121,7 +121,8 @@ class FrenetPI:
 
     def gains(self) -> dict:
         w = self.omega
-        return {"omega_rad_per_mm": w, "k_theta": 3 * w, "k_y": 3 * w * w, "k_i": w**3}
+        return {"omega_rad_per_mm": w, "k_theta": 3 * w, "k_y": 3 * w * w, "k_i": w**3,
+                "integral_band_mm": self.integral_band_mm, "heading_cap_rad": self.heading_cap_rad}
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,8 @@ class ChainedForm:
 
     def gains(self) -> dict:
         w = self.omega
-        return {"omega_rad_per_mm": w, "k2": 3 * w * w, "k3": 3 * w, "k_i": w**3}
+        return {"omega_rad_per_mm": w, "k2": 3 * w * w, "k3": 3 * w, "k_i": w**3,
+                "integral_band_mm": self.integral_band_mm, "heading_cap_rad": self.heading_cap_rad}
 
 
 LAWS = {"feedforward": Feedforward, "pi": FrenetPI, "chained": ChainedForm}

@@ -103,7 +103,7 @@ class _PlaneGains:
     planar: ClassVar[type]
 
     def gains(self) -> dict:
-        return self.planar(self.omega).gains()
+        return self.planar(self.omega, self.integral_band_mm, self.heading_cap_rad).gains()
 
     @cached_property
     def _gains(self) -> dict:

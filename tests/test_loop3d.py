@@ -140,8 +140,8 @@ def test_the_vector_governor_keeps_the_offset_vector_in_the_ball(rates, radius, 
     assert max(map(abs, out)) <= ACT.offset_rate_max
     assert np.hypot(*(ahead + np.multiply(out, H))) <= clip * (1 + FLOAT_SLACK)
     wanted = [min(max(r, -2.0), 2.0) for r in rates]
-    if np.hypot(*(ahead + np.multiply(wanted, H))) <= clip:
-        assert out == wanted
+    if np.hypot(*(ahead + np.multiply(wanted, H))) <= clip:  # on the sphere the governor's norm may
+        assert np.allclose(out, wanted, rtol=0.0, atol=1e-12)  # round the other way: 1e-15 mm/s
 
 
 @pytest.mark.parametrize("start", [(9.0, 4.0), (-6.5, -6.5), (0.0, 9.9)])

@@ -49,8 +49,9 @@ from planner.riskmap import RiskMap
 from planner.spiral import wrap_angle
 
 CLEARANCE_MARGIN_MM = 0.25
-MIN_REMAINING_MM = 5.0
-RETRY_FULL_MM = 0.5  # after the full planner failed, it is tried again once the estimate moved this far  # a path shorter than this cannot turn: no replan in the last mm
+MIN_REMAINING_MM = 5.0  # a path shorter than this cannot turn: no replan in the last mm
+DEPTH_TOL_MM = 1e-9  # an insertion depth this close to an imaging or replanning depth has reached it
+RETRY_FULL_MM = 0.5  # after the full planner failed, it is tried again once the estimate moved this far
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,10 @@ class TargetImaging:
     every_mm: float = 5.0
     sigma_mm: float = 0.3
     seed: int = 0
+
+    def due(self, k: int, depth_mm: float) -> bool:
+        """Whether insertion depth `depth_mm` [mm] has reached observation k (taken at k every_mm)."""
+        return k * self.every_mm <= depth_mm + DEPTH_TOL_MM
 
     def observe(self, k: int, motion: TargetMotion) -> tuple[float, np.ndarray]:
         """(depth [mm], noisy target (x, y) [mm]) of observation k."""
@@ -157,6 +162,14 @@ class ReplanSettings:
     def on(self) -> bool:
         return self.every_mm > 0
 
+    def scheduled(self, depth_mm: float, next_due_mm: float) -> bool:
+        """Whether insertion depth `depth_mm` [mm] has reached the scheduled replan at `next_due_mm`."""
+        return self.on and depth_mm >= next_due_mm - DEPTH_TOL_MM
+
+    def next_due_after(self, depth_mm: float) -> float:
+        """The depth [mm] of the first scheduled replan after `depth_mm`: the next multiple of every_mm."""
+        return float((np.floor(depth_mm / self.every_mm + 1e-9) + 1) * self.every_mm)
+
     @property
     def min_remaining_mm(self) -> float:
         """No replan once less than this [mm] of the current path remains."""
@@ -173,7 +186,7 @@ def replan_reason(settings: ReplanSettings, inserted_mm: float, next_due_mm: flo
     between the current path's end and the latest estimate."""
     if not settings.on or remaining_mm < settings.min_remaining_mm:
         return None
-    if inserted_mm >= next_due_mm - 1e-9:
+    if settings.scheduled(inserted_mm, next_due_mm):
         return "scheduled" if predicted_error_mm > settings.tolerance_mm else None
     if new_estimate and predicted_error_mm > settings.budget_mm:
         return "predicted end error"

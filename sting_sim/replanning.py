@@ -113,8 +113,7 @@ class Replanner(LeafSystem):
         """Whether the sample at time t [s] brings an observation or reaches a scheduled replan:
         on every other period `step` would leave the state as it is."""
         depth = self._speed * t
-        return (st.next_observation * self.setup.imaging.every_mm <= depth + 1e-9
-                or (self.setup.settings.every_mm > 0 and depth >= st.next_due_mm - 1e-9))
+        return self.setup.imaging.due(st.next_observation, depth) or self.setup.settings.scheduled(depth, st.next_due_mm)
 
     def step(self, st: ReplannerState, t: float, pose, offset: float, progress: float, tissue: TissueFit,
              window: tuple) -> ReplannerState:
@@ -124,7 +123,7 @@ class Replanner(LeafSystem):
         setup = self.setup
         depth = self._speed * t
         k, observations = st.next_observation, st.observations
-        while k * setup.imaging.every_mm <= depth + 1e-9:
+        while setup.imaging.due(k, depth):
             d, xy = setup.imaging.observe(k, setup.motion)
             observations += ((float(d), float(xy[0]), float(xy[1])),)
             k += 1
@@ -145,11 +144,10 @@ class Replanner(LeafSystem):
         end_x, end_y = reference.end_state()[:2].tolist()
         predicted = float(np.hypot(end_x - estimate[0], end_y - estimate[1]))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)
-        every = setup.settings.every_mm
         if reason is None:
             next_due = st.next_due_mm
-            if every > 0 and depth >= st.next_due_mm - 1e-9:  # skipped: the path already ends at the estimate
-                next_due = float((np.floor(depth / every + 1e-9) + 1) * every)
+            if setup.settings.scheduled(depth, st.next_due_mm):  # skipped: the path already ends at the estimate
+                next_due = setup.settings.next_due_after(depth)
             return replace(st, current=current, estimate=estimate, observations=observations, next_observation=k,
                            next_due_mm=next_due)
         s_hat = smoothed_progress([w[0] for w in window], self._speed * self._period)
@@ -163,7 +161,7 @@ class Replanner(LeafSystem):
         bound = self.kappa_bound(fitted, path, s_hat, current.gain_uncertainty)
         outcome = replan(setup.world, setup.settings, tip, estimate, path, s_hat, st.theta_T, full, bound)
         failed_at = estimate if outcome.path is None and full else (None if outcome.path is not None else st.failed_at)
-        next_due = (np.floor(depth / every + 1e-9) + 1) * every
+        next_due = setup.settings.next_due_after(depth)
         record = {"t": float(t), "inserted_mm": depth, "reason": reason, "tip": list(tip),
                   "start_from": setup.settings.start_from,
                   "target_estimate": list(estimate), "plan_time_s": outcome.plan_time_s, "status": outcome.status,

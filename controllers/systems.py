@@ -49,14 +49,19 @@ def history_size(samples: int) -> int:
     return TissueFit.VECTOR_SIZE + 1 + 3 * samples
 
 
+def _split_history(values: list) -> tuple[TissueFit, list]:
+    """(tissue fit, the kept samples' errors flattened, oldest first) from a history vector's values:
+    the fit's TissueFit.VECTOR_SIZE floats, the number k of samples kept, their 3 k errors, padding."""
+    n_fit = TissueFit.VECTOR_SIZE
+    k = int(values[n_fit])
+    return TissueFit.from_vector(values[:n_fit]), values[n_fit + 1 : n_fit + 1 + 3 * k]
+
+
 def read_history(vector) -> tuple[TissueFit, tuple]:
     """(tissue fit, ((s [mm], e_y [mm], e_theta [rad]), ...) oldest first) from the vector of a
     PathTrackingController's "history" output."""
-    n_fit = TissueFit.VECTOR_SIZE
-    values = list(vector)
-    k = int(values[n_fit])
-    flat = values[n_fit + 1 : n_fit + 1 + 3 * k]
-    return TissueFit.from_vector(values[:n_fit]), tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
+    fit, flat = _split_history(list(vector))
+    return fit, tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
 
 
 class PathTrackingController(LeafSystem):
@@ -146,12 +151,9 @@ class PathTrackingController(LeafSystem):
     def _next_history(self, history: list, theta: float, offset: float, err, new_path: bool) -> list:
         """The history part of the state after this sample: the fit with it, and its errors on the
         current reference appended (the oldest dropped beyond K), or none kept on a new path."""
-        n_fit = TissueFit.VECTOR_SIZE
-        fit = TissueFit.from_vector(history[:n_fit]).add(theta, offset, self.actuator.speed * self._period,
-                                                          self.actuator.k_offset)
-        k = int(history[n_fit])
-        window = [] if new_path else history[n_fit + 1 : n_fit + 1 + 3 * k] + [err.s, err.e_y, err.e_theta]
-        window = window[-3 * self._history :]
+        fit, window = _split_history(history)
+        fit = fit.add(theta, offset, self.actuator.speed * self._period, self.actuator.k_offset)
+        window = [] if new_path else (window + [err.s, err.e_y, err.e_theta])[-3 * self._history :]
         return [*fit.vector(), len(window) // 3, *window, *[0.0] * (3 * self._history - len(window))]
 
     def _calc_history(self, context, output: BasicVector):

@@ -14,8 +14,8 @@ zero rate would be stepped over by the integrator).
 The formulas are written once (TipParams.curvature and saturated_rate, over `Ops`) and serve
 floats, numpy arrays (a run's logs) and Drake symbolic expressions: the dynamics are a
 SymbolicVectorSystem whose derivatives Drake evaluates in C++, three times a period, with the
-same values the Python callback gave (a 40-run study's rows are identical to the bit) at a
-quarter of a run's CPU.
+same values the Python callback gave (a 40-run study's rows are identical to the bit); that cut
+a pre-operative run's instructions by about a quarter (900M to 690M).
 """
 
 from dataclasses import dataclass

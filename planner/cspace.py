@@ -18,8 +18,9 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from planner.clearance import certified_distance, certified_min_clearance
 from planner.errors import InputError
-from planner.frame import Grid, bilinear_cells
+from planner.frame import Grid, bilinear_cells, interpolate_linear
 from planner.limits import MAX_CLEARANCE_PX
 from planner.riskmap import RiskMap
 
@@ -39,6 +40,32 @@ class ClearanceField:
     def distance_at(self, x, y) -> np.ndarray:
         """Distance to the nearest Avoid pixel centre at world points (x, y) [mm]."""
         return self.grid.sample_bilinear(self.distance_mm, x, y)
+
+    @cached_property
+    def avoid(self) -> np.ndarray:
+        """The Avoid pixels (PNG order): the only ones at distance 0."""
+        return self.distance_mm == 0
+
+    def certified_clearance(self, s, x, y, max_kappa, required_mm: float | None = None) -> np.ndarray:
+        """Certified clearance [mm] of each of B paths sampled at arc lengths s (B, M) [mm] at
+        world points (x, y) (B, M) [mm], of curvature at most max_kappa (B,) [1/mm]: a lower bound
+        of the distance from the continuous path to the nearest Avoid pixel centre
+        (planner.clearance.certified_min_clearance), exact where it decides whether the path keeps
+        `required_mm` (default D_c). Samples off the map count as 0."""
+        u = self.grid.index_coordinates(x, y)
+        interpolated = interpolate_linear(self.distance_mm, u[..., 0], u[..., 1])
+        h = (self.grid.mm_per_px,) * 2
+        required = self.clearance_mm if required_mm is None else required_mm
+        return certified_min_clearance(s, u, self.grid.contains(x, y), interpolated, self.avoid, h, max_kappa, required)
+
+    def certified_distance_at(self, x, y, exact_below_mm: float | None = None) -> np.ndarray:
+        """A certified lower bound [mm] of the distance to the nearest Avoid pixel centre at world
+        points (x, y) [mm] on the map, exact where it is under `exact_below_mm` (default D_c)."""
+        u = np.atleast_2d(self.grid.index_coordinates(x, y))
+        interpolated = interpolate_linear(self.distance_mm, u[..., 0], u[..., 1])
+        below = self.clearance_mm if exact_below_mm is None else exact_below_mm
+        out = certified_distance(u, interpolated, self.avoid, (self.grid.mm_per_px,) * 2, below)
+        return out.reshape(np.shape(np.asarray(x, float) + np.asarray(y, float)))
 
     def signed_distance_at(self, x, y) -> np.ndarray:
         """Distance to Avoid outside it, minus the penetration depth inside it [mm]."""

@@ -11,9 +11,11 @@ distances, so it is refused with InputError; resample such a volume onto an orth
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from planner.clearance import certified_distance, certified_min_clearance
 from planner.cspace import distance_fields
 from planner.errors import InputError
 from planner.frame3d import VoxelGrid
@@ -35,6 +37,31 @@ class ClearanceField3D:
     def distance_at(self, points) -> np.ndarray:
         """Distance [mm] to the nearest Avoid voxel centre at world points [mm] (N, 3), trilinear."""
         return self.grid.sample_trilinear(self.distance_mm, points)
+
+    @cached_property
+    def avoid(self) -> np.ndarray:
+        """The Avoid voxels (I, J, K): the only ones at distance 0."""
+        return self.distance_mm == 0
+
+    def certified_clearance(self, s, points, max_kappa, required_mm: float | None = None) -> np.ndarray:
+        """Certified clearance [mm] of each of B paths sampled at arc lengths s (B, M) [mm] at
+        world points (B, M, 3) [mm], of curvature at most max_kappa (B,) [1/mm]: a lower bound of
+        the distance from the continuous path to the nearest Avoid voxel centre
+        (planner.clearance.certified_min_clearance), exact where it decides whether the path
+        keeps `required_mm` (default D_c). Samples outside the volume count as 0."""
+        v = self.grid.world_to_voxel(points)
+        interpolated = self.grid.interpolate_at_voxels(self.distance_mm, v)
+        required = self.clearance_mm if required_mm is None else required_mm
+        return certified_min_clearance(s, v, self.grid.contains(points), interpolated, self.avoid,
+                                       self.grid.voxel_sizes_mm, max_kappa, required)
+
+    def certified_distance_at(self, points, exact_below_mm: float | None = None) -> np.ndarray:
+        """A certified lower bound [mm] of the distance to the nearest Avoid voxel centre at world
+        points (N, 3) [mm] in the volume, exact where it is under `exact_below_mm` (default D_c)."""
+        v = self.grid.world_to_voxel(points)
+        interpolated = self.grid.interpolate_at_voxels(self.distance_mm, v)
+        below = self.clearance_mm if exact_below_mm is None else exact_below_mm
+        return certified_distance(v, interpolated, self.avoid, self.grid.voxel_sizes_mm, below)
 
     def signed_distance_at(self, points) -> np.ndarray:
         """Distance to Avoid outside it, minus the penetration depth inside it [mm], at world points (N, 3)."""

@@ -1,5 +1,5 @@
 """What every candidate path goes through, in 2-D and in 3-D alike: its figures from samples
-along it (minimum clearance, accumulated risk), its verdict against the bounds, and eq. 10
+along it (certified minimum clearance, planner.clearance; accumulated risk), its verdict against the bounds, and eq. 10
 selection over the feasible ones (paper section III-C). Lengths and clearances in mm,
 curvatures in 1/mm; the dimension only shows in how the caller sampled the path."""
 
@@ -10,15 +10,12 @@ import numpy as np
 from planner.names import COLLISION, CURVATURE, CURVATURE_RATE, FEASIBLE
 
 
-def clearance_and_risk(s, on_map, distance_mm, risk):
-    """(minimum clearance [mm], accumulated risk eta = int r ds [mm]) per row from samples
-    (B, N+1) along each path at arc lengths s [mm]: the distance to Avoid, the risk r in [0, 1]
-    and whether the sample lies on the map or in the volume. Samples off it count as clearance
-    0 and risk 1."""
-    clearance = np.where(on_map, distance_mm, 0.0).min(axis=1)
+def accumulated_risk(s, on_map, risk):
+    """Accumulated risk eta = int r ds [mm] per row from samples (B, N+1) along each path at arc
+    lengths s [mm]: the risk r in [0, 1] and whether the sample lies on the map or in the volume
+    (samples off it count as risk 1). The clearance is the field's certified_clearance."""
     r = np.where(on_map, risk, 1.0)
-    eta = np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
-    return clearance, eta
+    return np.sum((r[:, 1:] + r[:, :-1]) / 2 * np.diff(s, axis=1), axis=1)
 
 
 def evaluate_in_chunks(paths: list, groups, figures, limits) -> list:

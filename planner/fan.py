@@ -19,7 +19,7 @@ from planner.batch_optimize import BatchProblem, optimize_batch
 from planner.costs import PenetrationCost, inverse_distance_cost, window_cost
 from planner.cspace import ClearanceField
 from planner.curvature_path import CurvaturePath, curvature_bounds_batch, sample_batch
-from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, with_verdict
+from planner.evaluation import accumulated_risk, evaluate_in_chunks, select, with_verdict
 from planner.names import COLLISION, FEASIBLE, NO_CONVERGENCE, VIOLATIONS
 from planner.optimize import Goal, optimize_path, polish_batch, retarget
 from planner.riskmap import RiskMap
@@ -107,9 +107,10 @@ def evaluate(path: CurvaturePath, riskmap: RiskMap, field_: ClearanceField, quer
 
 
 def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: ClearanceField, query: PlanQuery):
-    """(violations, metrics) of each path: exact curvature bounds; clearance and accumulated
-    risk eta = int r ds (r = level / 255 of the pixel under the path) sampled every 0.25 mm or
-    less. Samples off the map count as clearance 0 and risk 1. Paths of one order are evaluated
+    """(violations, metrics) of each path: exact curvature bounds; the certified clearance
+    (planner.clearance: a lower bound of the distance from the continuous path to Avoid) and the
+    accumulated risk eta = int r ds (r = level / 255 of the pixel under the path), from samples
+    every 0.25 mm or less. Samples off the map count as clearance 0 and risk 1. Paths of one order are evaluated
     together; a path's figures do not depend on the others."""
     by_order = {}
     for i, p in enumerate(paths):
@@ -123,8 +124,9 @@ def evaluate_batch(paths: list[CurvaturePath], riskmap: RiskMap, field_: Clearan
         s, x, y = sample_batch(start, coeffs, length, CLEARANCE_SPACING_MM, nodes=2)
         on_map = riskmap.grid.contains(x, y)
         r_idx, c_idx = riskmap.grid.pixel_index(np.where(on_map, x, 0.0), np.where(on_map, y, 0.0))
-        clearance, risk = clearance_and_risk(s, on_map, field_.distance_at(x, y), riskmap.risk_at((r_idx, c_idx)))
-        return (clearance, risk, *curvature_bounds_batch(coeffs, length))
+        max_k, max_dk = curvature_bounds_batch(coeffs, length)
+        clearance = field_.certified_clearance(s, x, y, max_k, query.clearance_mm)
+        return clearance, accumulated_risk(s, on_map, riskmap.risk_at((r_idx, c_idx))), max_k, max_dk
 
     return evaluate_in_chunks(paths, groups, figures, query)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.batch_optimize3d import BatchProblem3D, optimize_batch_3d
 from planner.cspace3d import ClearanceField3D
-from planner.evaluation import clearance_and_risk, evaluate_in_chunks, select, with_verdict
+from planner.evaluation import accumulated_risk, evaluate_in_chunks, select, with_verdict
 from planner.fan import CLEARANCE_SPACING_MM, EVALUATE_CHUNK, PlanResult, deform_in_orders, worth_deforming
 from planner.names import NO_CONVERGENCE
 from planner.path3d import CurvaturePath3D, curvature_bounds_3d_batch, frame_from_tangent, pad_coeffs, sample_paths_3d
@@ -87,7 +87,7 @@ def cone_directions(axis, half_angle_rad: float, count: int) -> np.ndarray:
 
 def evaluate_batch_3d(paths: list[CurvaturePath3D], volume: RiskVolume, field_: ClearanceField3D, limits):
     """(violations, metrics) of each 3-D path: exact curvature bounds (path3d.curvature_bounds_3d_batch);
-    the trilinear clearance and the risk of the voxel under the path (nearest voxel centre),
+    the certified clearance (planner.clearance) and the risk of the voxel under the path (nearest voxel centre),
     sampled every 0.25 mm or less and accumulated as in 2-D (planner.evaluation). Samples
     outside the volume count as clearance 0 and risk 1."""
     groups = [range(k, min(k + EVALUATE_CHUNK, len(paths))) for k in range(0, len(paths), EVALUATE_CHUNK)]
@@ -95,11 +95,11 @@ def evaluate_batch_3d(paths: list[CurvaturePath3D], volume: RiskVolume, field_: 
     def figures(group):
         s, points, _ = sample_paths_3d(group, CLEARANCE_SPACING_MM)
         inside = volume.grid.contains(points)
-        distance = field_.distance_at(points.reshape(-1, 3)).reshape(inside.shape)
         voxel = np.clip(np.rint(volume.grid.world_to_voxel(points)).astype(int), 0, np.array(volume.grid.shape) - 1)
-        clearance, eta = clearance_and_risk(s, inside, distance, volume.risk_at((voxel[..., 0], voxel[..., 1], voxel[..., 2])))
+        eta = accumulated_risk(s, inside, volume.risk_at((voxel[..., 0], voxel[..., 1], voxel[..., 2])))
         c1, c2 = pad_coeffs([p.coeffs1 for p in group], [p.coeffs2 for p in group])
-        return (clearance, eta, *curvature_bounds_3d_batch(c1, c2, [p.length for p in group]))
+        max_k, max_dk = curvature_bounds_3d_batch(c1, c2, [p.length for p in group])
+        return field_.certified_clearance(s, points, max_k, limits.clearance_mm), eta, max_k, max_dk
 
     return evaluate_in_chunks(paths, groups, figures, limits)
 

@@ -49,10 +49,14 @@ class Grid:
 
         Outside the ring of pixel centres the nearest edge value is held.
         """
+        u = self.index_coordinates(x, y)
+        return np.asarray(interpolate_linear(field, u[..., 0], u[..., 1]))
+
+    def index_coordinates(self, x, y) -> np.ndarray:
+        """Continuous (row, col) pixel indices (..., 2) of world points (x, y) [mm]: pixel centres
+        at the integers, one index a pixel (mm_per_px mm) along each axis."""
         x, y = np.asarray(x, float), np.asarray(y, float)
-        col = x / self.mm_per_px - 0.5
-        row = self.shape[0] - 0.5 - y / self.mm_per_px
-        return np.asarray(interpolate_linear(field, row, col))
+        return np.stack([self.shape[0] - 0.5 - y / self.mm_per_px, x / self.mm_per_px - 0.5], axis=-1)
 
     def bilinear_with_gradient(self, field: np.ndarray, x, y):
         """Bilinear interpolant of a per-pixel-centre `field` at world (x, y) [mm] and its exact

@@ -72,7 +72,13 @@ class VoxelGrid:
 
         Outside the box of voxel centres the nearest face value is held.
         """
-        v = self.world_to_voxel(points)
+        return self.interpolate_at_voxels(field, self.world_to_voxel(points))
+
+    @staticmethod
+    def interpolate_at_voxels(field: np.ndarray, v) -> np.ndarray:
+        """Trilinear interpolation of a per-voxel-centre `field` at continuous voxel coordinates
+        v (..., 3), the nearest face value held beyond the box of voxel centres."""
+        v = np.asarray(v, float)
         return map_coordinates(field, v.reshape(-1, 3).T, order=1, mode="nearest").reshape(v.shape[:-1])
 
     def trilinear_with_gradient(self, field: np.ndarray, points):

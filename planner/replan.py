@@ -224,7 +224,8 @@ class ReplanOutcome:
 
 def relaxed_clearance(world: ReplanWorld, tip_xy) -> float:
     """D_replan = max(probe radius, min(D_c, clearance of the tip - margin)) [mm]: see the module."""
-    tip_clearance = float(world.field.distance_at(float(tip_xy[0]), float(tip_xy[1])))
+    tip_clearance = float(world.field.certified_distance_at(float(tip_xy[0]), float(tip_xy[1]),
+                                                           world.field.clearance_mm + CLEARANCE_MARGIN_MM))
     return max(world.probe_radius_mm, min(world.field.clearance_mm, tip_clearance - CLEARANCE_MARGIN_MM))
 
 

@@ -118,7 +118,7 @@ class Workspace:
         if not grid.contains(x, y):
             raise InputError(f"{name} ({x:g}, {y:g}) mm is outside the map "
                              f"(0..{grid.width_mm:g} x 0..{grid.height_mm:g} mm)")
-        clearance = float(self.field.distance_at(x, y))
+        clearance = float(self.field.certified_distance_at(x, y))
         if clearance < self.field.clearance_mm:
             row, col = grid.pixel_index(x, y)
             where = "inside an obstacle (Avoid)" if self.riskmap.avoid[row, col] else "too close to Avoid"

@@ -140,7 +140,7 @@ class Workspace3D:
         if not grid.contains(point)[0]:
             lo, hi = grid.voxel_to_world(np.zeros((1, 3)))[0], grid.voxel_to_world(np.array([grid.shape]) - 1.0)[0]
             raise InputError(f"{name} {_mm(p)} mm is outside the volume (voxel centres from {_mm(lo)} to {_mm(hi)} mm)")
-        clearance = float(self.field.distance_at(point)[0])
+        clearance = float(self.field.certified_distance_at(point)[0])
         if clearance < self.field.clearance_mm:
             voxel = tuple(np.rint(grid.world_to_voxel(point)[0]).astype(int))
             where = "inside an obstacle (Avoid)" if self.volume.avoid[voxel] else "too close to Avoid"

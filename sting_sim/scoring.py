@@ -106,14 +106,17 @@ def run_metrics(lateral: np.ndarray, final_err: float, heading_err: float, clear
 def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: ProbeModel,
           target, target_theta: float, speed: float) -> dict:
     """The metrics of sim.json. Lateral error is to the planned path; min clearance uses the
-    planner's definition (distance to Avoid pixel centres); max |dkappa/ds| = max |dkappa/dt| / v;
-    bound_violations counts samples with |kappa| > kappa_max or |offset rate| > its limit. With
-    on-line replanning (log.replans), lateral error is to the path followed at each sample, and
-    `target` should be the true (moved) target and `target_theta` the last path's arrival heading."""
+    planner's definition (distance to Avoid pixel centres), a certified lower bound along the
+    track (planner.clearance); max |dkappa/ds| = max |dkappa/dt| / v; bound_violations counts
+    samples with |kappa| > kappa_max or |offset rate| > its limit. With on-line replanning
+    (log.replans), lateral error is to the path followed at each sample, and `target` should be
+    the true (moved) target and `target_theta` the last path's arrival heading."""
     lateral = lateral_errors(log, reference_segments(reference, log.replans, log.followed))
     final_err, k, frac = closest_approach(log, target[:2])
     theta_end = log.theta[k] + frac * (log.theta[min(k + 1, len(log.theta) - 1)] - log.theta[k])
-    clearance = float(field_.distance_at(log.x, log.y).min())
+    max_k = np.abs(log.kappa).max(initial=0.0)
+    clearance = float(field_.certified_clearance(track_arc(np.column_stack([log.x, log.y])), log.x[None], log.y[None],
+                                                 np.array([max_k]))[0])
     dkappa_ds = np.abs(np.diff(log.kappa) / np.diff(log.t)) / speed if len(log.t) > 1 else np.zeros(1)
     return {
         **run_metrics(lateral, final_err, float(abs(wrap_angle(theta_end - target_theta))), clearance,
@@ -124,13 +127,20 @@ def score(log: SimLog, reference: PathReference, field_: ClearanceField, probe: 
     }
 
 
+def track_arc(points) -> np.ndarray:
+    """(1, N) arc length [mm] along a logged track of points (N, d) [mm], chord by chord: the
+    certified clearance (planner.clearance) bounds the track between samples by its chords."""
+    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(chords)])[None]
+
+
 def score3d(log, reference, probe: ProbeModel, target_p, target_T, speed: float, field_=None) -> dict:
     """The metrics of a 3-D run (sting_sim.run3d.SimLog3D against a
     controllers.reference3d.PathReference3D), named as in 2-D: lateral error to the planned path,
     final error to the target point target_p (3,) [mm] and the heading error [rad] to the arrival
     tangent target_T (3,), |kappa| as the norm of the curvature vector, |dkappa/ds| as the norm of
-    its rate over v, offset-rate violations counted per offset, and the clearance (planner's
-    definition, distance to Avoid voxel centres) when a planner.cspace3d field is given (else None)."""
+    its rate over v, offset-rate violations counted per offset, and the certified clearance
+    (planner's definition, distance to Avoid voxel centres, as in 2-D) when a planner.cspace3d field is given (else None)."""
     from controllers.so3 import quats_to_matrices
 
     lateral = reference.lateral_errors(log.p)
@@ -143,7 +153,8 @@ def score3d(log, reference, probe: ProbeModel, target_p, target_T, speed: float,
     dkappa_ds = (np.linalg.norm(np.diff(kappa, axis=0), axis=1) / np.diff(log.t) / speed
                  if len(log.t) > 1 else np.zeros(1))
     rates = np.abs(np.concatenate([log.offset_rate1, log.offset_rate2]))
-    clearance = float(field_.distance_at(log.p).min()) if field_ is not None else None
+    clearance = None if field_ is None else float(field_.certified_clearance(
+        track_arc(log.p), log.p[None], np.hypot(log.kappa1, log.kappa2).max(initial=0.0)[None])[0])
     return {
         **run_metrics(lateral, final_err, float(np.arccos(min(max(cos, -1.0), 1.0))), clearance,
                       np.hypot(log.kappa1, log.kappa2), dkappa_ds, rates, log.reason, probe),

@@ -103,7 +103,7 @@ def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceFi
     if not grid.contains(x, y):
         raise InputError(f"--target-shift moves the target to ({x:g}, {y:g}) mm, outside the map "
                          f"(0..{grid.width_mm:g} x 0..{grid.height_mm:g} mm)")
-    clearance = float(field_.distance_at(x, y))
+    clearance = float(field_.certified_distance_at(x, y))
     if clearance < field_.clearance_mm:
         row, col = grid.pixel_index(x, y)
         where = "inside Avoid" if riskmap.avoid[row, col] else "too close to Avoid"

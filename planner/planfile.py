@@ -16,7 +16,7 @@ from planner.errors import InputError
 from planner.fan import VIOLATIONS, PlanResult
 from planner.io import finite_float, read_json
 from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM, MAX_PATH_SAMPLES, MAX_PLAN_CANDIDATES
-from planner.probe import ProbeModel
+from planner.probe import ProbeModel, constraints_record
 from planner.riskmap import RiskMap
 
 SCHEMA = "sting-plan/1"
@@ -64,9 +64,7 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
                 "sidecar_sha256": riskmap.sidecar_sha256(), "mm_per_px": riskmap.mm_per_px,
                 "shape": list(riskmap.levels.shape)},
         "probe": probe.name,
-        "constraints": {"kappa_max": q.kappa_max, "dkappa_max": q.dkappa_max,
-                        "clearance_mm": q.clearance_mm, "probe_diameter_mm": probe.outer_diameter_mm,
-                        "control_error_mm": probe.control_error_mm},
+        "constraints": constraints_record(q, probe),
         "start": dict(zip(("x", "y", "theta", "kappa"), q.start)),
         "target": dict(zip(("x", "y", "kappa"), q.target)),
         "weights": dict(zip(("alpha", "beta", "gamma"), q.weights)),

@@ -3,7 +3,8 @@ here. World frame of the volume's NIfTI affine (RAS, mm); coefficients are the p
 kappa1(s), kappa2(s) in the rotation-minimising frame (planner.path3d), s in mm.
 
     volume       {file, sha256, affine, shape}
-    constraints  {kappa_max, dkappa_max, clearance_mm, probe_diameter_mm, control_error_mm}
+    constraints  {kappa_max, kappa_bound, kappa_trackable, kappa_probe_limit, dkappa_max, clearance_mm,
+                  probe_diameter_mm, control_error_mm}  (planner.probe.constraints_record)
     start        {p, R, kappa: [k1, k2]}       R = [T0 N1 N2] as rows of the matrix
     target       {p, kappa}
     weights      {alpha, beta, gamma}
@@ -24,7 +25,7 @@ from planner.io import finite_float, read_json
 from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM
 from planner.path3d import CurvaturePath3D
 from planner.planfile import PATH_SPACING_MM, number_or_null
-from planner.probe import ProbeModel
+from planner.probe import ProbeModel, constraints_record
 from planner.volume import RiskVolume
 
 SCHEMA = "sting-plan3d/1"
@@ -59,8 +60,7 @@ def plan3d_record(result: PlanResult, volume: RiskVolume, probe: ProbeModel, sce
         "volume": {"file": str(volume.path.resolve()) if volume.path else None, "sha256": volume.sha256(),
                    "affine": np.asarray(volume.grid.affine, float).tolist(), "shape": list(volume.grid.shape)},
         "probe": probe.name,
-        "constraints": {"kappa_max": q.kappa_max, "dkappa_max": q.dkappa_max, "clearance_mm": q.clearance_mm,
-                        "probe_diameter_mm": probe.outer_diameter_mm, "control_error_mm": probe.control_error_mm},
+        "constraints": constraints_record(q, probe),
         "start": {"p": list(q.start_p), "R": [list(r) for r in q.start_R], "kappa": list(q.start_kappa)},
         "target": {"p": list(q.target_p), "kappa": list(q.target_kappa)},
         "weights": dict(zip(("alpha", "beta", "gamma"), q.weights)),

@@ -11,7 +11,8 @@ by planner.workspace. Paths inside a scenario are relative to the scenario file.
     [fan]        theta_min, theta_max [rad], count, optional arrival_kappas [1/mm]
     [weights]    alpha, beta, gamma (>= 0, sum 1)
     [solver]     method ("sting", "paper", "thompson", "cubic"), optimizer ("batched", "slsqp"), max_order (4..9),
-                 optional kappa_max and dkappa_max overriding the probe's
+                 optional kappa_max and dkappa_max overriding the probe's trackable bound and its
+                 dkappa/ds limit
     [montecarlo] spreads for `sting-sim montecarlo`, passed through unread (sting_sim checks them)
 """
 
@@ -151,10 +152,11 @@ def load_scenario(path) -> Scenario:
 
 
 def build_query(scenario: Scenario, probe: ProbeModel) -> PlanQuery:
-    """The plan query of a scenario, with the probe's limits unless the scenario overrides them."""
+    """The plan query of a scenario: the probe's trackable bound and its dkappa/ds limit unless
+    the scenario sets kappa_max or dkappa_max."""
     return PlanQuery(
         start=scenario.start, target=scenario.target, thetas=scenario.thetas,
-        kappa_max=scenario.kappa_max if scenario.kappa_max is not None else probe.kappa_max_per_mm,
+        kappa_max=scenario.kappa_max if scenario.kappa_max is not None else probe.trackable_kappa_per_mm,
         dkappa_max=scenario.dkappa_max if scenario.dkappa_max is not None else probe.dkappa_max_per_mm2,
         clearance_mm=probe.clearance_mm, weights=scenario.weights,
         arrival_kappas=scenario.arrival_kappas, method=scenario.method, optimizer=scenario.optimizer,

@@ -10,7 +10,8 @@ validated against its volume and probe by planner.workspace3d. Paths are relativ
     target = { p = [28.0, -8.0, 2.0], kappa = [0.0, 0.0] }     # world (RAS) mm, 1/mm
     [cone]       deg (half-angle around the entry-to-target direction), count
     [weights]    alpha, beta, gamma (>= 0, sum 1)
-    [solver]     method ("sting", "cubic"), max_order (4..9), optional kappa_max, dkappa_max
+    [solver]     method ("sting", "cubic"), max_order (4..9), optional kappa_max, dkappa_max (default:
+                 the probe's trackable bound and its dkappa/ds limit)
     [montecarlo] spreads for the 3-D closed loop, passed through unread
 """
 

@@ -92,7 +92,7 @@ class Workspace:
                 raise InputError("a workspace without a scenario needs start and target")
             changes["start"], changes["target"] = _start(changes["start"]), _target(changes["target"])
             base = PlanQuery(start=changes["start"], target=changes["target"], thetas=(0.0,),
-                             kappa_max=self.probe.kappa_max_per_mm, dkappa_max=self.probe.dkappa_max_per_mm2,
+                             kappa_max=self.probe.trackable_kappa_per_mm, dkappa_max=self.probe.dkappa_max_per_mm2,
                              clearance_mm=self.probe.clearance_mm)
             if "thetas" not in changes:
                 changes["thetas"] = _chord_fan(changes["start"], changes["target"])
@@ -169,6 +169,9 @@ def check_probe(probe: ProbeModel, who: str) -> None:
         if f.name != "name" and (isinstance(value, bool) or not isinstance(value, numbers.Real)
                                  or not (math.isfinite(value) and value > 0)):
             raise InputError(f"{who}'s probe {probe.name!r}: {f.name} must be a positive finite number, got {value!r}")
+    for share in ("gain_uncertainty", "feedback_margin"):
+        if not getattr(probe, share) < 1:
+            raise InputError(f"{who}'s probe {probe.name!r}: {share} must be below 1, got {getattr(probe, share)!r}")
 
 
 def check_common(q, probe: ProbeModel, field_clearance_mm: float) -> None:

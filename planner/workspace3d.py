@@ -111,7 +111,7 @@ class Workspace3D:
             start_p=start_p, start_R=tuple(map(tuple, np.asarray(start_R, float))),
             start_kappa=sc.start_kappa if sc else (0.0, 0.0), target_p=target_p,
             target_kappa=sc.target_kappa if sc else (0.0, 0.0), directions=(),
-            kappa_max=sc.kappa_max if sc and sc.kappa_max is not None else self.probe.kappa_max_per_mm,
+            kappa_max=sc.kappa_max if sc and sc.kappa_max is not None else self.probe.trackable_kappa_per_mm,
             dkappa_max=sc.dkappa_max if sc and sc.dkappa_max is not None else self.probe.dkappa_max_per_mm2,
             clearance_mm=self.probe.clearance_mm, weights=sc.weights if sc else (1 / 3, 1 / 3, 1 / 3),
             method=sc.method if sc else "sting", max_order=sc.max_order if sc else 7)

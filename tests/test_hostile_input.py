@@ -455,7 +455,8 @@ def test_a_scenario_name_in_any_script_or_with_dollars_plans_silently(tmp_path):
     text = text.replace('name = "default"', 'name = "d\\u00e9faut \\u4e2d\\u6587 $\\\\frac$ \\U0001F600"')
     (tmp_path / "s.toml").write_text(text)
     proc = run_cli("plan", "--scenario", tmp_path / "s.toml", "--theta-range=-1.63:-1.57:4", "--out", tmp_path / "o")
-    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert proc.returncode == 0 and proc.stderr.startswith("sting-sim: note: planning at kappa_max"), proc.stderr
+    assert len(proc.stderr.splitlines()) == 1, proc.stderr  # the bound's note, no warning
     assert json.loads((tmp_path / "o" / "plan.json").read_text())["scenario"].startswith("d\u00e9faut \u4e2d")
 
 

@@ -26,8 +26,8 @@ PROBE = ProbeModel(name="test", outer_diameter_mm=4.0, control_error_mm=2.0, kap
                    offset_rate_max_mm_s=2.0, speed_mm_s=1.0, gain_uncertainty=0.2)
 WS = Workspace(DISK_MAP, PROBE)
 FIELD = WS.field
-QUERY = WS.query(start=(15.0, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0),
-                 thetas=tuple(np.linspace(-0.6, 0.6, 25)), method="sting", max_order=6)
+QUERY = WS.query(start=(15.0, 58.0, 0.0, 0.0), target=(105.0, 62.0, 0.0),  # at the probe's limit, not its trackable bound
+                 thetas=tuple(np.linspace(-0.6, 0.6, 25)), method="sting", max_order=6, kappa_max=PROBE.kappa_max_per_mm)
 
 
 @pytest.fixture(scope="module")

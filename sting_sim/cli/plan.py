@@ -17,6 +17,7 @@ from planner.fan import PlanQuery, PlanResult
 from planner.scenario import linspace_thetas
 from planner.workspace import Workspace, plan
 from sting_sim.cli.args import parse_floats
+from sting_sim.cli.notes import note_planning_bound
 
 if TYPE_CHECKING:
     from planner.entry import EntryResult  # the entry search's module loads only for an entry search
@@ -181,6 +182,7 @@ def plan_and_report(args, table: bool = True) -> Planned:
     ws, query = prepare(args)
     found = search_entries(args, ws, query) if entry_search_requested(args) else None
     result = plan(query, ws) if found is None else found.result
+    note_planning_bound(query.kappa_max, ws.probe)  # once planned: bad input gets its one line alone
     if table:
         print(format_table(result) if found is None else format_entry_table(found))
     if found is not None:

@@ -16,6 +16,7 @@ from planner.planfile3d import plan3d_record
 from planner.workspace import plan
 from planner.workspace3d import Workspace3D
 from sting_sim.cli.args import parse_floats
+from sting_sim.cli.notes import note_planning_bound
 from sting_sim.cli.plan import NO_FEASIBLE_EXIT
 
 DRAW_SPACING_MM = 1.0  # candidates drawn as polylines of 1 mm segments
@@ -106,6 +107,7 @@ def plan_and_write(args):
     ws, query = prepare(args)
     t_ws = time.perf_counter() - t0
     result = plan(query, ws)
+    note_planning_bound(query.kappa_max, ws.probe)  # once planned: bad input gets its one line alone
     print(summary(result))
     with output_batch(out) as batch:
         names = write_outputs(ws, result, batch)

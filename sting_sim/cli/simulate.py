@@ -3,7 +3,6 @@ sim.json ("sting-sim/1"), tracking.png and recording.html. Exit 0 when the run p
 ran but did not pass, 2 on bad input."""
 
 import math
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_seed, parse_floats
+from sting_sim.cli.notes import note_if_untrackable
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
@@ -205,7 +205,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     from sting_sim.replanning import make_setup, query_from_plan
 
     plan, riskmap = load_plan_and_map(plan_path)
-    warn_if_untrackable(plan, probe)
+    note_if_untrackable(plan.peak_kappa, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     check_shifted_target(plan, riskmap, field_, replanning.shift_mm)
     reference = PathReference(plan.path)
@@ -257,21 +257,6 @@ def print_metrics(metrics: dict, out: Path, probe: ProbeModel,
               f"the current one was kept; longest replan {m['max_replan_time_s'] * 1e3:.1f} ms")
     for name in outputs:
         print(f"wrote {out / name}")
-
-
-def robust_kappa(probe: ProbeModel) -> float:
-    """The largest curvature [1/mm] the controller can still reach in tissue
-    `gain_uncertainty` softer, once its command is clipped for tissue that much stiffer."""
-    u = probe.gain_uncertainty
-    return probe.kappa_max_per_mm * (1 - u) / (1 + u)
-
-
-def warn_if_untrackable(plan: LoadedPlan, probe: ProbeModel) -> None:
-    peak = plan.peak_kappa
-    if peak > robust_kappa(probe):
-        print(f"sting-sim: note: the plan's peak curvature {peak:.4f} /mm exceeds {robust_kappa(probe):.4f} /mm, "
-              f"the most the controller can guarantee across a +-{probe.gain_uncertainty:.0%} tissue gain; "
-              f"plan with --kappa-max {robust_kappa(probe) * 0.975:.4f} for robust tracking", file=sys.stderr)
 
 
 def run_simulate(args) -> int:

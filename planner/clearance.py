@@ -27,11 +27,14 @@ index offsets scaled by h are world distances). Three bounds make the verdict ce
 """
 
 import math
+from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 POSITION_TOL_MM = 1e-9  # error of the sample positions themselves (about 1e-13 mm; planner.curvature_path, path3d)
 _WINDOW_CELLS = 1 << 20  # points x window cells in one pass of the exact search
+WINDOW_STEP_MM = 0.5  # search radii are rounded up to a multiple of this, so that few windows are built
 # Paths whose clearance bound is within this of the required clearance get the exact minimum over
 # their samples (and so a verdict exact but for bound 3); farther ones keep the cheap lower bound,
 # which is then at most sum h_k^2 / (8 d) under it (0.06 mm at 1 mm cells and d = 4 mm).
@@ -43,14 +46,18 @@ def interpolation_bounds(interpolated, u, shape, spacing_mm):
     continuous index coordinates u (..., d), from `interpolated` (...), the multilinear
     interpolation there of the exact distances at the cell centres of a grid of `shape`, the
     edge values held beyond the outer centres (bound 1 of the module docstring)."""
-    h = np.asarray(spacing_mm, float)
-    inside = np.clip(u, 0.0, np.asarray(shape) - 1.0)
-    t = inside - np.floor(inside)
-    E = 0.5 * np.sum(h * h * t * (1.0 - t), axis=-1)
-    beyond = np.sqrt(np.sum(np.square((u - inside) * h), axis=-1))
+    E = beyond = 0.0
+    for k, h in enumerate(spacing_mm):  # axis by axis: a reduction over a last axis of 2 or 3 is slow
+        uk = u[..., k]
+        inside = np.minimum(np.maximum(uk, 0.0), shape[k] - 1.0)
+        t = inside - np.floor(inside)
+        E = E + (0.5 * h * h) * (t - t * t)
+        beyond = beyond + np.square((uk - inside) * h)
     I = np.asarray(interpolated, float)
+    diagonal = math.hypot(*spacing_mm)
     root = np.sqrt(np.maximum(I * I - 4.0 * E, 0.0))
-    lower = np.where(I > np.sqrt(E) + math.sqrt(float(h @ h)), 0.5 * (I + root), 0.0)
+    lower = np.where(I > np.sqrt(E) + diagonal, 0.5 * (I + root), 0.0)
+    beyond = np.sqrt(beyond)
     return np.maximum(lower - beyond, 0.0), I + np.sqrt(2.0 * E) + beyond
 
 
@@ -59,26 +66,56 @@ def nearest_centre_distance(avoid: np.ndarray, spacing_mm, u, radius_mm) -> np.n
     True cell centre of `avoid` (a d-D bool grid, axis k spaced spacing_mm[k]) where that is at
     most the point's `radius_mm` (a number, or one per point), and that radius where none is so
     near (a lower bound then): every cell within the radius of the point's cell is looked at."""
-    h = np.asarray(spacing_mm, float)
-    u = np.asarray(u, float).reshape(-1, len(h))
-    radius = np.broadcast_to(np.asarray(radius_mm, float), (len(u),))
-    reach = np.ceil(radius.max(initial=0.0) / h).astype(int)
-    box = np.stack(np.meshgrid(*[np.arange(-r, r + 2) for r in reach], indexing="ij"), axis=-1).reshape(-1, len(h))
-    gap = np.maximum(0, np.maximum(-box, box - 1)) * h  # from the point's cell [0, 1]^d to each centre
-    offsets = box[np.sum(gap * gap, axis=1) <= radius.max(initial=0.0) ** 2]
-    shape = np.array(avoid.shape)
-    strides = np.cumprod(np.concatenate([shape[1:], [1]])[::-1])[::-1]
-    flat = avoid.ravel()
+    u = np.asarray(u, float).reshape(-1, avoid.ndim)
+    radius = np.full(len(u), radius_mm, float) if np.ndim(radius_mm) == 0 else np.array(radius_mm, float)
+    w = _window(tuple(map(float, spacing_mm)), math.ceil(radius.max(initial=0.0) / WINDOW_STEP_MM) * WINDOW_STEP_MM,
+                avoid.shape)
     base = np.floor(u).astype(np.intp)
-    out = radius.copy()
-    step = max(1, _WINDOW_CELLS // len(offsets))
+    frac_mm = (u - base) * w.spacing_mm
+    flat = avoid.ravel()
+    within = np.all((base + w.low >= 0) & (base + w.high < avoid.shape), axis=1)
+    step = max(1, _WINDOW_CELLS // len(w.flat))
     for k in range(0, len(u), step):
-        cells = base[k : k + step, None, :] + offsets[None]
-        hit = np.all((cells >= 0) & (cells < shape), axis=-1)
-        hit &= flat[np.clip(cells, 0, shape - 1) @ strides]
-        d2 = np.sum(np.square((cells - u[k : k + step, None, :]) * h), axis=-1)
-        out[k : k + step] = np.minimum(np.sqrt(np.where(hit, d2, np.inf).min(axis=1)), radius[k : k + step])
-    return out
+        rows = slice(k, k + step)
+        cells = (base[rows] @ w.strides)[:, None] + w.flat  # the cells' flat indices, where on the grid
+        if within[rows].all():
+            hit = flat[cells]
+        else:
+            on_grid = np.all((base[rows, None, :] + w.offsets >= 0) & (base[rows, None, :] + w.offsets < avoid.shape), axis=-1)
+            hit = on_grid & flat[np.where(on_grid, cells, 0)]
+        d2 = np.zeros(cells.shape)
+        for axis, offset_mm in enumerate(w.offsets_mm):  # not a matmul: over 2 or 3 terms BLAS is slower
+            d2 += np.square(offset_mm - frac_mm[rows, axis, None])
+        np.minimum(radius[rows], np.sqrt(np.where(hit, d2, np.inf).min(axis=1)), out=radius[rows])
+    return radius
+
+
+@dataclass(frozen=True)
+class _Window:
+    """The cells within a search radius of a point's cell on one grid: integer offsets (W, d),
+    their flat index offsets, each axis' offsets in mm and the offsets' range per axis."""
+
+    offsets: np.ndarray
+    flat: np.ndarray
+    offsets_mm: tuple
+    low: np.ndarray
+    high: np.ndarray
+    strides: np.ndarray
+    spacing_mm: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _window(spacing_mm: tuple, radius_mm: float, shape: tuple) -> _Window:
+    """The cells whose centre is within radius_mm [mm] of some point of the cell [0, 1]^d (index
+    units, axis k spaced spacing_mm[k] mm) on a grid of `shape`; kept for the next search."""
+    h = np.array(spacing_mm)
+    reach = np.ceil(radius_mm / h).astype(int)
+    box = np.stack(np.meshgrid(*[np.arange(-r, r + 2) for r in reach], indexing="ij"), axis=-1).reshape(-1, len(h))
+    gap = np.maximum(0, np.maximum(-box, box - 1)) * h
+    offsets = box[np.sum(gap * gap, axis=1) <= radius_mm * radius_mm]
+    strides = np.cumprod((*shape[1:], 1)[::-1])[::-1].astype(np.intp)
+    return _Window(offsets, offsets @ strides, tuple(offsets[:, k] * h[k] for k in range(len(h))),
+                   offsets.min(axis=0), offsets.max(axis=0), strides, h)
 
 
 def along_samples(m, ds, max_kappa):

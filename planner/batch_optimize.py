@@ -31,6 +31,11 @@ from planner.optimize import BOUND_MARGIN, polish_batch
 from planner.spiral import wrap_angle
 
 HINGE_WEIGHT = 1e3  # rho: a bound exceeded by 3 % weighs as much as the whole starting penetration
+# A row is offered to the caller's exact check once the interpolated field clears D_c by this at
+# its trapezoid points: the certified clearance (planner.clearance) reads up to sum h^2 / (8 D_c)
+# (0.06 mm at 1 mm cells) under the interpolation, and offers inside that band were mostly
+# refused, each an exact evaluation (default3d: 22 evaluations a plan at 0 mm, 9 at 0.05 mm).
+NEAR_SLACK_MM = 0.05
 EQUALITY_WEIGHT = 1e4  # sigma of the merit |r|^2 + sigma |h|^2 that accepts or rejects a step
 MAX_ITER = 24
 ORDER4_MAX_ITER = 8  # order 4 has one degree of freedom beyond the end point: a short warm-up for max_order
@@ -196,7 +201,7 @@ def make_state(r, J, h, A, worst_short, worst_hinge, margin_mm: float) -> _State
     merit = (r * r).sum(axis=1) + EQUALITY_WEIGHT * (h * h).sum(axis=1)
     small_h = np.abs(h).max(axis=1) <= 1e-7
     done = (worst_short <= DONE_SHORT_FRACTION * margin_mm) & (worst_hinge <= DONE_HINGE_EXCESS) & small_h
-    near = (worst_short <= margin_mm) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
+    near = (worst_short <= margin_mm - NEAR_SLACK_MM) & (worst_hinge <= 1 / BOUND_MARGIN - 1)
     return _State(r, J, h, A, merit, done, near)
 
 

@@ -2,13 +2,17 @@
 `planner.riskmap`), in the world frame of `planner.frame3d` (NIfTI RAS+ mm, one affine).
 
 Reading checks, each failure one InputError line: a NIfTI-1 or NIfTI-2 file (not Analyze, MGH, a
-PNG, ...); at most MAX_VOXELS voxels (from the header, before the data are read); 3-D (a 4-D
-volume with one time point, shape (I, J, K, 1), is squeezed to (I, J, K); any other 4-D volume
-is refused); whole-number data (an integer type, or floats that are all whole numbers); a
-finite, invertible affine (nibabel's choice of sform or qform). Needs nibabel (imported on use).
+PNG, ...); 3-D (trailing axes of length 1 are squeezed: (I, J, K, 1) is (I, J, K); a 4-D volume
+of several, a 2-D image or a negative dimension is refused); at most MAX_VOXELS voxels (both
+from the header, before the data are read); an orientation (a qform or an sform code > 0:
+without one nibabel makes a frame up from the voxel sizes, which is not RAS); a finite,
+invertible affine (nibabel's choice: the sform when its code is set, else the qform); voxels
+that are whole numbers within int64 (an integer type, uint64 up to 2^63 - 1, or floats that are
+all whole and in range). Needs nibabel (imported on use).
 """
 
 import gzip
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,35 +62,61 @@ def read_nifti_integers(path, what: str = "volume"):
     if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
         raise InputError(f"{path}: not a NIfTI file (nibabel reads it as {type(img).__name__})")
     shape = _check_shape(img.shape, path)
+    _check_orientation(img.header, path)
     grid = VoxelGrid(shape, check_affine(img.affine, str(path)))
     try:
-        data = np.asarray(img.dataobj).reshape(shape)
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge scl_slope gives inf, refused below
+            data = np.asarray(img.dataobj).reshape(shape)
     except Exception as exc:
         raise InputError(f"{path}: could not read the voxels ({type(exc).__name__}: {_one_line(exc)})") from None
     return _whole_numbers(data, path), grid, img.header
 
 
 def _check_shape(shape, path) -> tuple[int, int, int]:
-    n = int(np.prod(shape, dtype=np.int64))
+    """The 3-D shape of a header's dims; the voxels counted in Python ints (a NIfTI-2 header's
+    int64 dims can overflow a numpy product to 0)."""
+    shape = tuple(int(s) for s in shape)
+    if any(s < 1 for s in shape):
+        raise InputError(f"{path}: the header's dimensions {shape} are not all positive")
+    squeezed = shape[:3] + tuple(s for s in shape[3:] if s != 1)
+    if len(squeezed) != 3:
+        raise InputError(f"{path}: expected a 3-D volume, got shape {shape} ({len(shape)}-D)")
+    n = math.prod(squeezed)
     if n > MAX_VOXELS:
-        raise InputError(f"{path}: {n} voxels {tuple(shape)} exceed the limit of {MAX_VOXELS} (512^3)")
-    if len(shape) == 4 and shape[3] == 1:
-        shape = shape[:3]
-    if len(shape) != 3:
-        raise InputError(f"{path}: expected a 3-D volume, got shape {tuple(shape)}")
-    return tuple(int(s) for s in shape)
+        raise InputError(f"{path}: {n} voxels {squeezed} exceed the limit of {MAX_VOXELS} (512^3)")
+    return squeezed
+
+
+def _check_orientation(header, path) -> None:
+    if int(header["qform_code"]) == 0 and int(header["sform_code"]) == 0:
+        raise InputError(f"{path}: the header gives no orientation (qform_code and sform_code are both 0), so its "
+                         f"frame is unknown, not RAS; set the scanner's or template's affine as the sform or qform "
+                         f"(e.g. nibabel's img.set_sform(affine, code=1)) first")
+
+
+_INT64_MAX = np.iinfo(np.int64).max
 
 
 def _whole_numbers(data: np.ndarray, path) -> np.ndarray:
-    if np.issubdtype(data.dtype, np.integer) or data.dtype == bool:
+    """`data` as int64; InputError naming a voxel that is not a whole number within int64."""
+    if data.dtype == bool or (np.issubdtype(data.dtype, np.integer) and data.dtype != np.uint64):
+        return data.astype(np.int64)
+    if data.dtype == np.uint64:
+        _refuse_voxels(data > _INT64_MAX, data, path, "hold labels beyond int64 (2^63 - 1)")
         return data.astype(np.int64)
     if not np.issubdtype(data.dtype, np.floating):
         raise InputError(f"{path}: voxels must be whole numbers, this volume holds {data.dtype}")
-    bad = ~np.isfinite(data) | (data != np.round(data))
+    _refuse_voxels(~np.isfinite(data) | (data != np.round(data)), data, path, "are not whole numbers")
+    _refuse_voxels((data < -2.0**63) | (data >= 2.0**63), data, path, "are beyond the range of int64 labels")
+    return data.astype(np.int64)
+
+
+def _refuse_voxels(bad: np.ndarray, data: np.ndarray, path, what: str) -> None:
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise InputError(f"{path}: {int(bad.sum())} voxels are not whole numbers, e.g. {data[idx]!r} at voxel {idx}")
-    return data.astype(np.int64)
+        value = data[idx].item()
+        shown = f"{value:.9g}" if isinstance(value, float) else str(value)
+        raise InputError(f"{path}: {int(bad.sum())} voxels {what}, e.g. {shown} at voxel {idx}")
 
 
 def _one_line(exc) -> str:

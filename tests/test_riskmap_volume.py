@@ -1,6 +1,8 @@
 """`sting-sim riskmap --volume` and `--nifti LABELS --labels MAP`: risk volumes as a user makes them."""
 
+import struct
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -161,3 +163,85 @@ def test_bad_input_gives_one_line_exit_2_and_no_file(cli, tmp_path, case):
     before = set(tmp_path.rglob("*"))
     assert_one_line_error(cli(*argv), words)
     assert set(tmp_path.rglob("*")) == before
+
+
+# --- the label volume reader: dimensions, orientation and label range, in-process ------------
+
+def run_main(capsys, *argv):
+    """(exit code, stdout, stderr) of `sting-sim ARGV` run in this process; any warning fails."""
+    from sting_sim.cli import main
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_refused(capsys, tmp_path, argv, words):
+    """Exit 2, one stderr line `sting-sim: error: ...` holding `words`, and no file written."""
+    before = set(tmp_path.rglob("*"))
+    code, _, err = run_main(capsys, *argv)
+    assert code == 2 and err.startswith("sting-sim: error: ") and err.count("\n") == 1, err
+    assert words in err, err
+    assert set(tmp_path.rglob("*")) == before
+
+
+def patched_header(source, name: str, fmt: str, offset: int, *values):
+    """A copy `name` of `source` (an uncompressed .nii) with struct `fmt` at byte `offset` set to `values`."""
+    data = bytearray(source.read_bytes())
+    struct.pack_into(fmt, data, offset, *values)
+    (source.parent / name).write_bytes(bytes(data))
+    return source.parent / name
+
+
+def hostile_volumes(tmp_path):
+    """name -> (label volume, words of its one-line refusal)."""
+    small4d = write_nifti(tmp_path / "ho.nii", np.zeros((4, 4, 4, 3), np.uint8), np.eye(4))
+    nifti2 = tmp_path / "n2.nii"
+    nib.save(nib.Nifti2Image(np.zeros((3, 3, 3), np.int16), np.eye(4)), nifti2)
+    u64 = nib.Nifti1Image(np.array([[[0, 2**63]]], np.uint64), np.eye(4), dtype=np.uint64)
+    nib.save(u64, tmp_path / "u64.nii")
+    slope = nib.Nifti1Image(np.ones((3, 3, 3), np.int16), np.eye(4))
+    nib.save(slope, tmp_path / "slope.nii")
+    no_frame = nib.Nifti1Image(aseg(), None)
+    nib.save(no_frame, tmp_path / "noframe.nii")
+    return {
+        # Harvard-Oxford's probabilistic atlas: 151 x 194 x 159 x 113 (526 M voxels, 4-D, not "too big")
+        "4-D atlas": (patched_header(small4d, "ho4d.nii", "<4h", 42, 151, 194, 159, 113), "got shape (151, 194, 159, 113) (4-D)"),
+        "NIfTI-2 dims beyond int64": (patched_header(nifti2, "huge.nii", "<4q", 16, 3, 2**32, 2**32, 2**32),
+                                      "79228162514264337593543950336 voxels"),
+        "NIfTI-2 dims whose int64 product is 0": (patched_header(nifti2, "wrap.nii", "<4q", 16, 3, 2**62, 4, 1),
+                                                  "18446744073709551616 voxels"),
+        "negative dims": (patched_header(nifti2, "neg.nii", "<4q", 16, 3, -3, 3, 3), "not all positive"),
+        "uint64 beyond int64": (tmp_path / "u64.nii", "1 voxels hold labels beyond int64 (2^63 - 1), "
+                                                      "e.g. 9223372036854775808 at voxel (0, 0, 1)"),
+        "float beyond int64": (write_nifti(tmp_path / "big.nii", np.full((3, 3, 3), 1e30, np.float32), np.eye(4)),
+                               "27 voxels are beyond the range of int64 labels, e.g. 1.00000002e+30"),
+        "float at 2^63": (write_nifti(tmp_path / "edge.nii", np.full((3, 3, 3), 2.0**63), np.eye(4)),
+                          "beyond the range of int64"),
+        "scl_slope to 3e38": (patched_header(tmp_path / "slope.nii", "slope3e38.nii", "<f", 112, 3e38), "beyond the range of int64"),
+        "NaN": (write_nifti(tmp_path / "nan.nii", np.full((3, 3, 3), np.nan, np.float32), np.eye(4)),
+                "27 voxels are not whole numbers, e.g. nan at voxel (0, 0, 0)"),
+        "no orientation": (tmp_path / "noframe.nii", "qform_code and sform_code are both 0"),
+    }
+
+
+@pytest.mark.parametrize("case", ["4-D atlas", "NIfTI-2 dims beyond int64", "NIfTI-2 dims whose int64 product is 0",
+                                  "negative dims", "uint64 beyond int64", "float beyond int64", "float at 2^63",
+                                  "scl_slope to 3e38", "NaN", "no orientation"])
+def test_a_hostile_label_volume_is_refused_in_one_line_without_warnings(capsys, tmp_path, case):
+    (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\ndefault = "Common"\n[labels]\n')
+    volume, words = hostile_volumes(tmp_path)[case]
+    assert_refused(capsys, tmp_path, ["riskmap", "--nifti", volume, "--labels", tmp_path / "map.toml",
+                                      "--out", tmp_path / "out" / "r.nii"], words)
+
+
+def test_uint64_labels_up_to_int64_max_are_labels(capsys, tmp_path):
+    labels = np.array([[[0, 2**63 - 1]]], np.uint64)
+    nib.save(nib.Nifti1Image(labels, np.eye(4), dtype=np.uint64), tmp_path / "u64.nii")
+    (tmp_path / "map.toml").write_text(f'schema = "sting-labels/1"\n[labels]\n0 = "Common"\n{2**63 - 1} = "Avoid"\n')
+    code, _, err = run_main(capsys, "riskmap", "--nifti", tmp_path / "u64.nii", "--labels", tmp_path / "map.toml",
+                            "--out", tmp_path / "r.nii")
+    assert code == 0, err
+    assert load_risk_volume(tmp_path / "r.nii").levels.ravel().tolist() == [51, 255]

@@ -150,7 +150,7 @@ def risk_volume_bytes(volume: RiskVolume, gzipped: bool) -> bytes:
         _copy_frame(volume.frame_header, img.header)
     img.header.set_xyzt_units("mm")
     raw = img.to_bytes()
-    return gzip.compress(raw, compresslevel=9, mtime=0) if gzipped else raw
+    return gzip.compress(raw, compresslevel=6, mtime=0) if gzipped else raw  # 9: 14x the time for 10 % less
 
 
 _FRAME_FIELDS = ("qform_code", "quatern_b", "quatern_c", "quatern_d", "qoffset_x", "qoffset_y", "qoffset_z",

@@ -48,7 +48,8 @@ def read_input_bytes(path, what: str) -> bytes:
         raise InputError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
 
 
-def _read_text(path, what: str) -> str:
+def read_text(path, what: str) -> str:
+    """The text of a UTF-8 input file; InputError as read_input_bytes, or '... not a UTF-8 text file'."""
     try:
         return read_input_bytes(path, what).decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -57,7 +58,7 @@ def _read_text(path, what: str) -> str:
 
 def read_toml(path, what: str) -> dict:
     """The parsed TOML file; InputError '<what> not found: PATH' or 'PATH: malformed TOML: ...'."""
-    text = _read_text(path, what)
+    text = read_text(path, what)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -71,7 +72,7 @@ def read_toml(path, what: str) -> dict:
 def read_json(path, what: str):
     """The parsed JSON file; InputError '<what> not found: PATH' or 'PATH: malformed JSON: ...'
     (also for nesting too deep to parse and integers too long or too large for a float)."""
-    text = _read_text(path, what)
+    text = read_text(path, what)
     try:
         data = json.loads(text)
     except RecursionError:

@@ -12,6 +12,11 @@ from planner.errors import InputError
 # Files read (JSON, TOML, PNG): the bundled ones are < 1 MB; a 4096 x 4096 map PNG is < 17 MB.
 MAX_INPUT_FILE_BYTES = 64 * 1024 * 1024
 
+# Label tables (riskmap --lut): FreeSurferColorLUT.txt names ~1,400 labels and the finest published
+# parcellations a few thousand; 100,000 entries parse in ~1 s, the 5 million lines a 64 MB file
+# can hold would take a minute.
+MAX_LABEL_TABLE_ENTRIES = 100_000
+
 # Risk maps: a 4096 x 4096 px map (16 M px) already takes ~0.5 GB for its distance fields, and
 # at 0.05 mm/px a 4096 px side is 20 cm, a whole head; a map needs 2 px for bilinear sampling.
 MAX_MAP_SIDE_PX = 4096

@@ -256,8 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--mni-y", type=float, metavar="Y", help="coronal slice, MNI y [mm] (--out PNG)")
     mode.add_argument("--volume", action="store_true", help="the whole template in 3-D at 1 mm (--out NIfTI)")
-    mode.add_argument("--nifti", metavar="LABELS", help="integer label volume (.nii/.nii.gz), with --labels")
-    p.add_argument("--labels", metavar="MAP", help="TOML mapping labels to level names (schema sting-labels/1)")
+    mode.add_argument("--nifti", type=path, metavar="LABELS", help="integer label volume (.nii/.nii.gz), with --labels")
+    p.add_argument("--labels", type=path, metavar="MAP", help="TOML mapping labels to level names (schema sting-labels/1)")
+    p.add_argument("--lut", type=path, metavar="FILE",
+                   help="label names, for MAP's [names] patterns and the printed table: a FreeSurfer colour "
+                        "table (FreeSurferColorLUT.txt) or an index,name CSV")
     p.add_argument("--out", type=path, required=True, metavar="FILE",
                    help="output: a PNG (a .toml sidecar is written beside it) or a .nii/.nii.gz volume")
     p.set_defaults(func=_deferred("riskmap", "run"))

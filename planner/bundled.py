@@ -20,6 +20,7 @@ SCENARIOS = DATA / "scenarios"
 DEFAULT_PROBE = MODELS / "sting_4mm.toml"
 DEFAULT_MAP = DATA / "maps" / "mni_coronal_y-8.png"
 MNI_RISK_VOLUME = DATA / "volumes" / "mni152_risk.nii.gz"
+FREESURFER_ASEG_MAP = DATA / "maps" / "freesurfer_aseg.toml"  # riskmap --labels, by FreeSurfer names
 DEFAULT_SCENARIO = SCENARIOS / "default.toml"
 
 

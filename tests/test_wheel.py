@@ -39,7 +39,8 @@ def installed(wheel, tmp_path_factory):
 def test_the_wheel_holds_the_bundled_data(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for name in ("planner/data/maps/mni_coronal_y-8.png", "planner/data/maps/mni_coronal_y-8.toml",
-                 "planner/data/maps/NOTICE", "planner/data/volumes/mni152_risk.nii.gz",
+                 "planner/data/maps/NOTICE", "planner/data/maps/freesurfer_aseg.toml",
+                 "planner/data/volumes/mni152_risk.nii.gz",
                  "planner/data/volumes/NOTICE", "planner/data/scenarios/default.toml",
                  "planner/data/scenarios/left.toml", "planner/models/sting_4mm.toml"):
         assert name in names

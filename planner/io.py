@@ -28,9 +28,9 @@ def as_path(value, what: str) -> Path:
     return Path(value)
 
 
-def read_input_bytes(path, what: str) -> bytes:
-    """The bytes of an input file; InputError '<what> not found: PATH', '... is a folder', or
-    '... is larger than the limit' (checked before reading), or the OS's reason it cannot be read."""
+def check_input_file(path, what: str) -> Path:
+    """`path` as a Path; InputError '<what> not found: PATH', '... is a folder, not a file' or
+    '... is not a regular file' (a device, a pipe)."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{what} {path} is a folder, not a file")
@@ -38,6 +38,13 @@ def read_input_bytes(path, what: str) -> bytes:
         raise InputError(f"{what} not found: {path}")
     if not path.is_file():
         raise InputError(f"{what} {path} is not a regular file")
+    return path
+
+
+def read_input_bytes(path, what: str) -> bytes:
+    """The bytes of an input file; InputError as check_input_file, or '... is larger than the
+    limit' (checked before reading), or the OS's reason it cannot be read."""
+    path = check_input_file(path, what)
     try:
         size = path.stat().st_size
         if size > MAX_INPUT_FILE_BYTES:

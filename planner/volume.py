@@ -20,7 +20,7 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.frame3d import VoxelGrid, check_affine
-from planner.io import atomic_write_bytes
+from planner.io import atomic_write_bytes, check_input_file
 from planner.riskmap import RiskLevels, check_level_values, check_levels
 
 MAX_VOXELS = 512**3
@@ -52,9 +52,7 @@ def read_nifti_integers(path, what: str = "volume"):
     """(voxels as int64 (I, J, K), VoxelGrid, nibabel header) of a 3-D NIfTI file; InputError on
     any problem listed in the module docstring."""
     nib = _nibabel()
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{what} not found: {path}")
+    path = check_input_file(path, what)
     try:
         img = nib.load(path)
     except Exception as exc:  # nibabel raises ImageFileError, HeaderDataError, OSError, zlib errors, ...

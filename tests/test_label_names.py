@@ -268,6 +268,8 @@ def test_bad_files_and_options_are_refused_in_one_line(tmp_path, capsys):
         (argv[:4] + ["--lut", tmp_path] + out, "is a folder, not a file"),
         (argv[:4] + ["--lut", tmp_path / "binary.csv"] + out, "not a UTF-8 text file"),
         (argv[:4] + ["--lut", "/dev/null"] + out, "is not a regular file"),
+        (["--nifti", tmp_path / "folder.nii"] + argv[2:] + out, "label volume " + str(tmp_path / "folder.nii") + " is a folder"),
+        (["--nifti", "/dev/null"] + argv[2:] + out, "label volume /dev/null is not a regular file"),
         (["--mni-y", "-8", "--lut", tmp_path / "names.csv", "--out", tmp_path / "o.png"], "--lut goes with --nifti"),
         (argv + ["--out", tmp_path / "seg.nii.gz"], "is the label volume --nifti: it would be overwritten"),
         (argv + ["--out", tmp_path / "folder.nii"], "is a folder, not a file"),

@@ -54,7 +54,8 @@ def read_nifti_integers(path, what: str = "volume"):
     nib = _nibabel()
     path = check_input_file(path, what)
     try:
-        img = nib.load(path)
+        with nib.imageglobals.LoggingOutputSuppressor():  # else it prints the header fixes it makes to stderr
+            img = nib.load(path)
     except Exception as exc:  # nibabel raises ImageFileError, HeaderDataError, OSError, zlib errors, ...
         raise InputError(f"{path}: not a readable NIfTI file ({type(exc).__name__}: {_one_line(exc)})") from None
     if not isinstance(img, (nib.Nifti1Image, nib.Nifti2Image)):
@@ -87,7 +88,7 @@ def _check_shape(shape, path) -> tuple[int, int, int]:
 
 def _check_orientation(header, path) -> None:
     if int(header["qform_code"]) == 0 and int(header["sform_code"]) == 0:
-        raise InputError(f"{path}: the header gives no orientation (qform_code and sform_code are both 0), so its "
+        raise InputError(f"{path}: the header gives no orientation (no valid qform_code or sform_code above 0), so its "
                          f"frame is unknown, not RAS; set the scanner's or template's affine as the sform or qform "
                          f"(e.g. nibabel's img.set_sform(affine, code=1)) first")
 

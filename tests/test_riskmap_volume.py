@@ -1,5 +1,6 @@
 """`sting-sim riskmap --volume` and `--nifti LABELS --labels MAP`: risk volumes as a user makes them."""
 
+import logging.handlers
 import struct
 import time
 import warnings
@@ -223,18 +224,29 @@ def hostile_volumes(tmp_path):
         "scl_slope to 3e38": (patched_header(tmp_path / "slope.nii", "slope3e38.nii", "<f", 112, 3e38), "beyond the range of int64"),
         "NaN": (write_nifti(tmp_path / "nan.nii", np.full((3, 3, 3), np.nan, np.float32), np.eye(4)),
                 "27 voxels are not whole numbers, e.g. nan at voxel (0, 0, 0)"),
-        "no orientation": (tmp_path / "noframe.nii", "qform_code and sform_code are both 0"),
+        "no orientation": (tmp_path / "noframe.nii", "no valid qform_code or sform_code above 0"),
+        # nibabel "fixes" an invalid code to 0, and says so on stderr
+        "invalid sform code": (patched_header(tmp_path / "noframe.nii", "sform9.nii", "<h", 254, 9),
+                               "no valid qform_code or sform_code above 0"),
+        "dim[0] beyond 7": (patched_header(small4d, "dim8.nii", "<h", 40, 8), "not a readable NIfTI file"),
     }
 
 
 @pytest.mark.parametrize("case", ["4-D atlas", "NIfTI-2 dims beyond int64", "NIfTI-2 dims whose int64 product is 0",
                                   "negative dims", "uint64 beyond int64", "float beyond int64", "float at 2^63",
-                                  "scl_slope to 3e38", "NaN", "no orientation"])
+                                  "scl_slope to 3e38", "NaN", "no orientation", "invalid sform code",
+                                  "dim[0] beyond 7"])
 def test_a_hostile_label_volume_is_refused_in_one_line_without_warnings(capsys, tmp_path, case):
     (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\ndefault = "Common"\n[labels]\n')
     volume, words = hostile_volumes(tmp_path)[case]
-    assert_refused(capsys, tmp_path, ["riskmap", "--nifti", volume, "--labels", tmp_path / "map.toml",
-                                      "--out", tmp_path / "out" / "r.nii"], words)
+    nibabel_says = logging.handlers.BufferingHandler(100)  # nibabel's logger writes to the stderr it saw at import
+    logging.getLogger("nibabel.global").addHandler(nibabel_says)
+    try:
+        assert_refused(capsys, tmp_path, ["riskmap", "--nifti", volume, "--labels", tmp_path / "map.toml",
+                                          "--out", tmp_path / "out" / "r.nii"], words)
+    finally:
+        logging.getLogger("nibabel.global").removeHandler(nibabel_says)
+    assert [r.getMessage() for r in nibabel_says.buffer] == []
 
 
 def test_uint64_labels_up_to_int64_max_are_labels(capsys, tmp_path):

@@ -208,7 +208,7 @@ def check_patterns(label_map: LabelMap, table: LabelTable | None) -> None:
     if unmatched:
         raise InputError(f"{label_map.path}: {_counted(len(unmatched), '[names] pattern')} match"
                          f"{'es' if len(unmatched) == 1 else ''} no name in {table.path}: "
-                         f"{_listed([repr(p) for p in unmatched])}")
+                         f"{_listed([short_repr(p) for p in unmatched])}")
 
 
 def apply_label_map(labels: np.ndarray, label_map: LabelMap, table: LabelTable | None = None,

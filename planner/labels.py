@@ -186,15 +186,17 @@ _LUT_LINE = re.compile(r"(\S+)\s+(\S+)((?:\s+[0-9]{1,3}){4})")
 def _csv_fields(line: str, where: str) -> tuple[str, str]:
     fields = next(csv.reader([line]))
     if len(fields) != 2:
-        raise InputError(f"{where}: expected 'index,name', got {len(fields)} fields in {short_repr(line)}")
+        raise InputError(f"{where}: expected 'index,name', got {len(fields)} fields in {_shown(line, 80)!r}")
     return fields[0].strip(), fields[1].strip()
 
 
 def _lut_fields(line: str, where: str) -> tuple[str, str]:
     match = _LUT_LINE.fullmatch(line)
     if match is None or max(map(int, match[3].split())) > 255:
-        spaces = " (a name with spaces needs the CSV form)" if len(line.split()) > 6 else ""
-        raise InputError(f"{where}: expected {_LUT_FORMAT}, got {short_repr(line)}{spaces}")
+        fields = line.split()
+        spaced = len(fields) > 6 and all(f.isdigit() for f in fields[-4:])  # the colours are there
+        hint = " (a name with spaces needs the CSV form)" if spaced else ""
+        raise InputError(f"{where}: expected {_LUT_FORMAT}, got {_shown(line, 80)!r}{hint}")
     return match[1], match[2]
 
 

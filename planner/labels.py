@@ -77,6 +77,11 @@ class LabelMap:
     allow_absent: bool = False
     path: Path | None = field(default=None, compare=False)
 
+    @property
+    def source(self) -> str:
+        """The file the map came from, for messages."""
+        return str(self.path) if self.path else "the label map"
+
 
 @dataclass(frozen=True)
 class LabelTable:
@@ -157,11 +162,13 @@ def load_label_table(path) -> LabelTable:
     """Read a FreeSurfer colour table or an index,name CSV (module docstring); InputError naming
     the file and line of a malformed entry or of an index given twice."""
     lines = read_text(path, "label table").removeprefix("\ufeff").splitlines()
-    entries = [(n, line.strip()) for n, line in enumerate(lines, 1) if line.strip() and not line.lstrip().startswith("#")]
+    entries = [(n, line.strip()) for n, line in enumerate(lines, 1)
+               if line.strip() and not line.lstrip().startswith("#")]
     if not entries:
         raise InputError(f"{path}: the label table has no entries ({_LUT_FORMAT})")
     if len(entries) > MAX_LABEL_TABLE_ENTRIES:
-        raise InputError(f"{path}: {len(entries)} entries exceed the limit of {MAX_LABEL_TABLE_ENTRIES} for a label table")
+        raise InputError(f"{path}: {len(entries)} entries exceed the limit of {MAX_LABEL_TABLE_ENTRIES} for a "
+                         f"label table")
     split = _csv_fields if "," in entries[0][1] else _lut_fields
     if split is _csv_fields and not _INTEGER.fullmatch(next(csv.reader([entries[0][1]]))[0].strip()):
         entries = entries[1:]  # the header row
@@ -205,11 +212,10 @@ def check_patterns(label_map: LabelMap, table: LabelTable | None) -> None:
     if not label_map.patterns:
         return
     if table is None:
-        raise InputError(f"{label_map.path}: [names] needs a label table that names the labels (riskmap --lut FILE)")
+        raise InputError(f"{label_map.source}: [names] needs a label table that names the labels (riskmap --lut FILE)")
     unmatched = [p.text for p in label_map.patterns if not any(map(p.matches, table.names.values()))]
     if unmatched:
-        raise InputError(f"{label_map.path}: {_counted(len(unmatched), '[names] pattern')} match"
-                         f"{'es' if len(unmatched) == 1 else ''} no name in {table.path}: "
+        raise InputError(f"{label_map.source}: no name in {table.path} matches these [names] patterns: "
                          f"{_listed([short_repr(p) for p in unmatched])}")
 
 
@@ -224,13 +230,12 @@ def apply_label_map(labels: np.ndarray, label_map: LabelMap, table: LabelTable |
     named = np.array(sorted(label_map.levels), np.int64)
     absent = named[~np.isin(named, present)].tolist()
     if absent and not label_map.allow_absent:
-        raise InputError(f"{label_map.path}: [labels] names {_counted(len(absent), 'label')} that {where} does not hold: "
+        raise InputError(f"{label_map.source}: [labels] names labels that {where} does not hold: "
                          f"{_listed([table.describe(v) for v in absent])} (a typo? allow_absent = true allows it)")
     label_levels = np.array([_level_of(int(v), label_map, table) for v in present], np.int16)
     missing = present[label_levels < 0]
     if missing.size:
-        raise InputError(f"{where}: {_counted(missing.size, 'label')} ha{'s' if missing.size == 1 else 've'} no level "
-                         f"in the label map and it sets no default: "
+        raise InputError(f"{where}: {missing.size} labels have no level in the label map and it sets no default: "
                          f"{_listed([table.describe(int(v)) for v in missing])}")
     label_levels = label_levels.astype(np.uint8)
     return Labelling(label_levels[inverse].reshape(labels.shape), present, voxels, label_levels)
@@ -261,10 +266,6 @@ def _level_of(label: int, label_map: LabelMap, table: LabelTable) -> int:
             if pattern.matches(name):
                 return pattern.level
     return -1 if label_map.default is None else label_map.default
-
-
-def _counted(n: int, noun: str) -> str:
-    return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
 def _listed(items: list[str]) -> str:

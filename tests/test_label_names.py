@@ -118,8 +118,9 @@ def test_a_freesurfer_colour_table_names_as_the_csv_does(tmp_path, capsys, aparc
 def test_the_typo_34_for_43_is_an_error_naming_34(tmp_path, capsys):
     (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\ndefault = "Common"\n[labels]\n'
                                        '0 = "Avoid"\n4 = "Avoid"\n34 = "Avoid"\n')
-    argv = ["riskmap", "--nifti", atlas_file(APARC_ASEG), "--labels", tmp_path / "map.toml", "--out", tmp_path / "r.nii"]
-    assert_refused(capsys, tmp_path, argv, "[labels] names 1 label that")
+    argv = ["riskmap", "--nifti", atlas_file(APARC_ASEG), "--labels", tmp_path / "map.toml",
+            "--out", tmp_path / "r.nii"]
+    assert_refused(capsys, tmp_path, argv, "[labels] names labels that")
     assert_refused(capsys, tmp_path, argv, "does not hold: 34 (a typo?")
     (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\ndefault = "Common"\nallow_absent = true\n'
                                        '[labels]\n34 = "Avoid"\n')
@@ -161,7 +162,8 @@ def labelled(tmp_path, map_text, csv_text=NAMES_CSV, labels=(0, 2, 4, 7, 10, 49)
     write_nifti(tmp_path / "seg.nii.gz", data, np.eye(4))
     (tmp_path / "map.toml").write_text('schema = "sting-labels/1"\n' + map_text)
     (tmp_path / "names.csv").write_text(csv_text)
-    return data, ["--nifti", tmp_path / "seg.nii.gz", "--labels", tmp_path / "map.toml", "--lut", tmp_path / "names.csv"]
+    return data, ["--nifti", tmp_path / "seg.nii.gz", "--labels", tmp_path / "map.toml",
+                  "--lut", tmp_path / "names.csv"]
 
 
 def levels_of(capsys, tmp_path, argv) -> dict[int, int]:
@@ -214,7 +216,7 @@ def bad_cases(tmp_path):
         "[names] without --lut": (names, None, "[names] needs a label table that names the labels (riskmap --lut"),
         "a pattern that matches no name": ('default = "Common"\n[names]\n"*Lateral-Ventricel" = "Avoid"\n'
                                            '"*Thalamus*" = "Careful"\n"[" = "Avoid"\n', NAMES_CSV,
-                                           "2 [names] patterns match no name in"),
+                                           "these [names] patterns: '*Lateral-Ventricel', '['"),
         "an absent integer": (full + '43 = "Avoid"\n', NAMES_CSV, "does not hold: 43 (a typo?"),
         "an absent integer with a name": (full + '5 = "Avoid"\n', NAMES_CSV + "5,Left-Inf-Lat-Vent\n",
                                           "does not hold: 5 (Left-Inf-Lat-Vent)"),
@@ -236,7 +238,8 @@ def bad_cases(tmp_path):
                                "names.csv: line 3: expected 'index,name', got 3 fields"),
         "non-integer index": (names, "index,name\n10,Left-Thalamus\nx49,Right-Thalamus\n",
                               "line 3: index 'x49' is not an integer"),
-        "index beyond int64": (names, f"10,Left-Thalamus\n{2**63},Huge\n", "line 2: index '9223372036854775808' is not"),
+        "index beyond int64": (names, f"10,Left-Thalamus\n{2**63},Huge\n",
+                               "line 2: index '9223372036854775808' is not"),
         "duplicate index": (names, "index,name\n10,Left-Thalamus\n49,Right-Thalamus\n10,Thalamus-again\n",
                             "line 4: index 10 appears again (first on line 2)"),
         "duplicate index in a LUT": (names, "10 Left-Thalamus 0 0 0 0\n\n10   Left-Thalamus-Proper 0 0 0 0\n",
@@ -268,7 +271,7 @@ def test_bad_files_and_options_are_refused_in_one_line(tmp_path, capsys):
         (argv[:4] + ["--lut", tmp_path] + out, "is a folder, not a file"),
         (argv[:4] + ["--lut", tmp_path / "binary.csv"] + out, "not a UTF-8 text file"),
         (argv[:4] + ["--lut", "/dev/null"] + out, "is not a regular file"),
-        (["--nifti", tmp_path / "folder.nii"] + argv[2:] + out, "label volume " + str(tmp_path / "folder.nii") + " is a folder"),
+        (["--nifti", tmp_path / "folder.nii"] + argv[2:] + out, f"label volume {tmp_path / 'folder.nii'} is a folder"),
         (["--nifti", "/dev/null"] + argv[2:] + out, "label volume /dev/null is not a regular file"),
         (["--mni-y", "-8", "--lut", tmp_path / "names.csv", "--out", tmp_path / "o.png"], "--lut goes with --nifti"),
         (argv + ["--out", tmp_path / "seg.nii.gz"], "is the label volume --nifti: it would be overwritten"),
@@ -287,9 +290,10 @@ def test_a_table_of_a_million_lines_is_refused_at_once_and_one_of_100_000_read_i
     (tmp_path / "huge.txt").write_text("\n".join(lines) + "\n")
     (tmp_path / "big.txt").write_text("\n".join(lines[:100_000]) + "\n")
     t0 = time.perf_counter()
-    assert_refused(capsys, tmp_path, ["riskmap", *argv[:4], "--lut", tmp_path / "huge.txt", "--out", tmp_path / "r.nii"],
+    out = ["--out", tmp_path / "r.nii"]
+    assert_refused(capsys, tmp_path, ["riskmap", *argv[:4], "--lut", tmp_path / "huge.txt", *out],
                    "1000000 entries exceed the limit of 100000 for a label table")
-    code, stdout, err = run_main(capsys, "riskmap", *argv[:4], "--lut", tmp_path / "big.txt", "--out", tmp_path / "r.nii")
+    code, stdout, err = run_main(capsys, "riskmap", *argv[:4], "--lut", tmp_path / "big.txt", *out)
     assert code == 0, err
     assert time.perf_counter() - t0 < 5
     assert "10 (Left-Thalamus)" in stdout and "49 (Structure-49)" in stdout

@@ -209,7 +209,8 @@ def hostile_volumes(tmp_path):
     nib.save(no_frame, tmp_path / "noframe.nii")
     return {
         # Harvard-Oxford's probabilistic atlas: 151 x 194 x 159 x 113 (526 M voxels, 4-D, not "too big")
-        "4-D atlas": (patched_header(small4d, "ho4d.nii", "<4h", 42, 151, 194, 159, 113), "got shape (151, 194, 159, 113) (4-D)"),
+        "4-D atlas": (patched_header(small4d, "ho4d.nii", "<4h", 42, 151, 194, 159, 113),
+                      "got shape (151, 194, 159, 113) (4-D)"),
         "NIfTI-2 dims beyond int64": (patched_header(nifti2, "huge.nii", "<4q", 16, 3, 2**32, 2**32, 2**32),
                                       "79228162514264337593543950336 voxels"),
         "NIfTI-2 dims whose int64 product is 0": (patched_header(nifti2, "wrap.nii", "<4q", 16, 3, 2**62, 4, 1),
@@ -221,7 +222,8 @@ def hostile_volumes(tmp_path):
                                "27 voxels are beyond the range of int64 labels, e.g. 1.00000002e+30"),
         "float at 2^63": (write_nifti(tmp_path / "edge.nii", np.full((3, 3, 3), 2.0**63), np.eye(4)),
                           "beyond the range of int64"),
-        "scl_slope to 3e38": (patched_header(tmp_path / "slope.nii", "slope3e38.nii", "<f", 112, 3e38), "beyond the range of int64"),
+        "scl_slope to 3e38": (patched_header(tmp_path / "slope.nii", "slope3e38.nii", "<f", 112, 3e38),
+                              "beyond the range of int64"),
         "NaN": (write_nifti(tmp_path / "nan.nii", np.full((3, 3, 3), np.nan, np.float32), np.eye(4)),
                 "27 voxels are not whole numbers, e.g. nan at voxel (0, 0, 0)"),
         "no orientation": (tmp_path / "noframe.nii", "no valid qform_code or sform_code above 0"),

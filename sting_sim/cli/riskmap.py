@@ -44,20 +44,21 @@ def _run_volume(args) -> int:
 
     out = check_nifti_path(args.out)
     check_output_file(out)
-    table = None
+    table = []
     if args.volume:
         from sting_sim import atlas
 
         volume = atlas.build_risk_volume()
     else:
-        volume, labelling, table = _labels_to_risk(args.nifti, args.labels, args.lut, out)
+        volume, labelling, names = _labels_to_risk(args.nifti, args.labels, args.lut, out)
+        table = level_table(labelling, names)
     atomic_write_bytes(out, risk_volume_bytes(volume, gzipped=out.name.lower().endswith(".gz")))
     counts = np.bincount(volume.levels.ravel(), minlength=256)[list(LEVELS)]
     shape = " x ".join(map(str, volume.grid.shape))
     print(f"wrote {out} ({shape} voxels of {' x '.join(f'{s:g}' for s in volume.grid.voxel_sizes_mm)} mm); "
           f"voxels per level: {', '.join(str(c) for c in counts)}")
-    if not args.volume:
-        print("\n".join(level_table(labelling, table)))
+    if table:
+        print("\n".join(table))
     return 0
 
 
@@ -89,7 +90,7 @@ def level_table(labelling, table) -> list[str]:
     for level, level_name in zip(LEVELS, LEVEL_NAMES):
         mine = np.flatnonzero(labelling.label_levels == level)
         mine = mine[np.argsort(-labelling.voxels[mine], kind="stable")]
-        items = [f"{table.describe(int(labelling.labels[i]))}: {int(labelling.voxels[i])}" for i in mine[:TABLE_LABELS]]
+        items = [f"{table.describe(int(labelling.labels[i]))}: {labelling.voxels[i]}" for i in mine[:TABLE_LABELS]]
         items += [f"and {mine.size - TABLE_LABELS} more"] if mine.size > TABLE_LABELS else []
         head = f"{level_name:<10} {int(labelling.voxels[mine].sum()):>10} {mine.size:>6}  "
         lines += _wrapped(head, items or ["-"])
@@ -101,7 +102,7 @@ def _wrapped(head: str, items: list[str]) -> list[str]:
     lines, line = [], head
     for n, item in enumerate(items):
         item += "," if n < len(items) - 1 else ""
-        if len(line) + len(item) > TABLE_WIDTH and line.strip():
+        if len(line) > len(head) and len(line) + len(item) > TABLE_WIDTH:  # an item is on it: break
             lines.append(line.rstrip())
             line = " " * len(head)
         line += item + " "

@@ -99,12 +99,15 @@ class LabelTable:
 @dataclass(frozen=True)
 class Labelling:
     """A label volume turned into risk levels: `levels` (uint8, the volume's shape) and, for each
-    distinct label of the volume (`labels`, ascending), its voxel count and its level."""
+    distinct label of the volume (`labels`, ascending), its voxel count and its level.
+    `idle_patterns`: the [names] patterns that gave no label of the volume its level (a pattern
+    may match names of the table only, or only labels an integer or an earlier pattern decides)."""
 
     levels: np.ndarray
     labels: np.ndarray
     voxels: np.ndarray
     label_levels: np.ndarray
+    idle_patterns: tuple[str, ...] = ()
 
 
 def load_label_map(path) -> LabelMap:
@@ -232,13 +235,16 @@ def apply_label_map(labels: np.ndarray, label_map: LabelMap, table: LabelTable |
     if absent and not label_map.allow_absent:
         raise InputError(f"{label_map.source}: [labels] names labels that {where} does not hold: "
                          f"{_listed([table.describe(v) for v in absent])} (a typo? allow_absent = true allows it)")
-    label_levels = np.array([_level_of(int(v), label_map, table) for v in present], np.int16)
+    decided = [_level_of(int(v), label_map, table) for v in present]
+    label_levels = np.array([level for level, _ in decided], np.int16)
     missing = present[label_levels < 0]
     if missing.size:
         raise InputError(f"{where}: {missing.size} labels have no level in the label map and it sets no default: "
                          f"{_listed([table.describe(int(v)) for v in missing])}")
     label_levels = label_levels.astype(np.uint8)
-    return Labelling(label_levels[inverse].reshape(labels.shape), present, voxels, label_levels)
+    deciding = {k for _, k in decided}
+    idle = tuple(p.text for k, p in enumerate(label_map.patterns) if k not in deciding)
+    return Labelling(label_levels[inverse].reshape(labels.shape), present, voxels, label_levels, idle)
 
 
 def _distinct(labels: np.ndarray):
@@ -256,16 +262,17 @@ def _distinct(labels: np.ndarray):
     return offsets + lo, counts[offsets], index[labels - lo]
 
 
-def _level_of(label: int, label_map: LabelMap, table: LabelTable) -> int:
-    """Precedence: the label's integer, the first pattern matching its name, the default (-1: none)."""
+def _level_of(label: int, label_map: LabelMap, table: LabelTable) -> tuple[int, int | None]:
+    """(level, index of the deciding pattern or None). Precedence: the label's integer, the first
+    pattern matching its name, the default (level -1: none)."""
     if label in label_map.levels:
-        return label_map.levels[label]
+        return label_map.levels[label], None
     name = table.names.get(label)
     if name is not None:
-        for pattern in label_map.patterns:
+        for k, pattern in enumerate(label_map.patterns):
             if pattern.matches(name):
-                return pattern.level
-    return -1 if label_map.default is None else label_map.default
+                return pattern.level, k
+    return (-1 if label_map.default is None else label_map.default), None
 
 
 def _listed(items: list[str]) -> str:

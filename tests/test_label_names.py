@@ -197,6 +197,17 @@ def test_names_in_the_table_the_volume_lacks_are_fine_and_unnamed_labels_take_in
     assert levels_of(capsys, tmp_path, argv) == {0: AVOID, 2: ACCESSIBLE, 4: AVOID}
 
 
+def test_riskmap_names_the_patterns_that_decide_no_label(tmp_path, capsys):
+    """A pattern that matches only names the volume lacks, or only labels decided before it."""
+    csv = "index,name\n4,Left-Lateral-Ventricle\n99,Left-Lateral-Ventricles\n10,Left-Thalamus\n"
+    _, argv = labelled(tmp_path, '[labels]\n0 = "Avoid"\n2 = "Accessible"\n[names]\n"*Ventricles" = "Avoid"\n'
+                                 '"*Ventricle" = "Avoid"\n"*Thalamus" = "Careful"\n"left-thal*" = "Warning"\n'
+                                 '"*" = "Common"\n', csv, labels=(0, 2, 4, 10))
+    code, stdout, err = run_main(capsys, "riskmap", *argv, "--out", tmp_path / "r.nii")
+    assert code == 0, err
+    assert stdout.splitlines()[-1] == "[names] that decide no label: '*Ventricles', 'left-thal*', '*'"
+
+
 def test_a_table_without_names_prints_integers_and_a_map_without_names_needs_no_table(tmp_path, capsys):
     _, argv = labelled(tmp_path, '[labels]\n0 = "Avoid"\n2 = "Accessible"\n4 = "Avoid"\n7 = "Common"\n'
                                  '10 = "Careful"\n49 = "Careful"\n')

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import InputError
-from planner.io import atomic_write_bytes, check_output_file
+from planner.io import atomic_write_bytes, check_output_file, short_repr
 from planner.riskmap import LEVEL_NAMES, LEVELS, save_riskmap
 
 TABLE_WIDTH = 100  # characters a line of the printed level table
@@ -94,6 +94,9 @@ def level_table(labelling, table) -> list[str]:
         items += [f"and {mine.size - TABLE_LABELS} more"] if mine.size > TABLE_LABELS else []
         head = f"{level_name:<10} {int(labelling.voxels[mine].sum()):>10} {mine.size:>6}  "
         lines += _wrapped(head, items or ["-"])
+    if labelling.idle_patterns:
+        lines += _wrapped(f"{'[names] that decide no label:':<30}",
+                          [short_repr(p) for p in labelling.idle_patterns])
     return lines
 
 

@@ -28,9 +28,9 @@ def as_path(value, what: str) -> Path:
     return Path(value)
 
 
-def read_input_bytes(path, what: str) -> bytes:
-    """The bytes of an input file; InputError '<what> not found: PATH', '... is a folder', or
-    '... is larger than the limit' (checked before reading), or the OS's reason it cannot be read."""
+def check_input_file(path, what: str) -> Path:
+    """`path` as a Path; InputError '<what> not found: PATH', '... is a folder, not a file' or
+    '... is not a regular file' (a device, a pipe)."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{what} {path} is a folder, not a file")
@@ -38,6 +38,13 @@ def read_input_bytes(path, what: str) -> bytes:
         raise InputError(f"{what} not found: {path}")
     if not path.is_file():
         raise InputError(f"{what} {path} is not a regular file")
+    return path
+
+
+def read_input_bytes(path, what: str) -> bytes:
+    """The bytes of an input file; InputError as check_input_file, or '... is larger than the
+    limit' (checked before reading), or the OS's reason it cannot be read."""
+    path = check_input_file(path, what)
     try:
         size = path.stat().st_size
         if size > MAX_INPUT_FILE_BYTES:
@@ -48,7 +55,8 @@ def read_input_bytes(path, what: str) -> bytes:
         raise InputError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
 
 
-def _read_text(path, what: str) -> str:
+def read_text(path, what: str) -> str:
+    """The text of a UTF-8 input file; InputError as read_input_bytes, or '... not a UTF-8 text file'."""
     try:
         return read_input_bytes(path, what).decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -57,7 +65,7 @@ def _read_text(path, what: str) -> str:
 
 def read_toml(path, what: str) -> dict:
     """The parsed TOML file; InputError '<what> not found: PATH' or 'PATH: malformed TOML: ...'."""
-    text = _read_text(path, what)
+    text = read_text(path, what)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -71,7 +79,7 @@ def read_toml(path, what: str) -> dict:
 def read_json(path, what: str):
     """The parsed JSON file; InputError '<what> not found: PATH' or 'PATH: malformed JSON: ...'
     (also for nesting too deep to parse and integers too long or too large for a float)."""
-    text = _read_text(path, what)
+    text = read_text(path, what)
     try:
         data = json.loads(text)
     except RecursionError:

@@ -173,7 +173,8 @@ def plan3d_figure(volume: RiskVolume, s, p, kappa, candidates, start, target, ou
     ax_dk = axes[1, 2]
     if selected_p is not None:
         norm, comps = _norm_and_components(kappa)
-        _draw_profile(ax_k, s, norm, kappa_max, "kappa", "kappa_max", comps)
+        _draw_profile(ax_k, s, norm, kappa_max, "kappa",
+                      None if kappa_max is None else f"kappa_max planned at, {kappa_max:.4g} /mm", comps)
         if dkappa is not None:
             norm, comps = _norm_and_components(dkappa)
             _draw_profile(ax_dk, s, norm, dkappa_max, "dkappa/ds", "dkappa_max", comps)
@@ -202,7 +203,7 @@ def tracking3d_figure(log, reference, probe, speed: float, out_path, title: str 
                                   for k in reference.kappa.T]))
     ax_k.plot(depth, planned, color="0.5", lw=1.2, ls=":", label="planned |kappa|(s)")
     ax_k.plot(depth, log.kappa_norm, color="#2ca02c", lw=1.2, label="executed (true) |kappa|")
-    ax_k.axhline(probe.kappa_max_per_mm, color="k", ls="--", lw=1, label="kappa_max")
+    ax_k.axhline(probe.kappa_max_per_mm, color="k", ls="--", lw=1, label=f"probe limit, {probe.kappa_max_per_mm:.4g} /mm")
     ax_k.set_ylabel("|curvature| [1/mm]")
     rmax = probe.offset_rate_max_mm_s
     ax_r.plot(depth, log.offset_rate1, color="#9467bd", lw=1, label="offset 1 rate")

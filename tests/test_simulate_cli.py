@@ -22,7 +22,9 @@ def demo(tmp_path_factory):
 def test_demo_plans_simulates_and_passes(demo):
     proc, out = demo
     assert proc.returncode == 0, proc.stderr
-    assert "PASSED" in proc.stdout and proc.stderr.strip() == ""
+    assert "PASSED" in proc.stdout
+    assert proc.stderr.splitlines() == ["sting-sim: note: planning at kappa_max 0.0065 /mm, the probe's trackable "
+                                        "bound (its limit is 0.01 /mm; --kappa-max sets another)"]  # and no warning
     for name in ("plan.json", "plan.png", "sim.json", "tracking.png", "recording.html"):
         assert (out / name).stat().st_size > 10_000
 
@@ -134,7 +136,7 @@ def test_a_plan_beyond_the_robust_curvature_gets_one_note(cli, tmp_path):
     proc = cli("simulate", "--plan", plan_dir / "plan.json", "--out", tmp_path / "sim")
     assert proc.returncode in (0, 4)
     notes = proc.stderr.strip().splitlines()
-    assert len(notes) == 1 and "exceeds 0.0067 /mm" in notes[0] and "--kappa-max 0.0065" in notes[0]
+    assert len(notes) == 1 and "exceeds 0.0067 /mm" in notes[0] and "the trackable bound (0.0065 /mm" in notes[0]
 
 
 def test_changed_map_is_refused(cli, demo, tmp_path):

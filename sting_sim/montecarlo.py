@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, fields, replace
 from functools import lru_cache
@@ -343,8 +344,9 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,
             stop: threading.Event | None = None) -> tuple[list[dict], bool]:
     """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
     finished rows sorted by (controller, run) and whether Ctrl-C (or a dead worker) stopped it
-    early. Ctrl-C is noticed after a run finishes, never inside one: pass the Event of an
-    enclosing sigint_deferred() as `stop`, or one is installed here."""
+    early. Ctrl-C is never raised inside Drake: in process it ends the run under way at its next
+    step (sting_sim.run.advance), worker processes are terminated, a Dask study's runs cancelled;
+    pass the Event of an enclosing sigint_deferred() as `stop`, or one is installed here."""
     rows: list[dict] = []
     with contextlib.nullcontext(stop) if stop is not None else sigint_deferred() as stop:
         try:
@@ -376,18 +378,33 @@ def _collect(results, rows, progress, stop):
 
 def _execute_processes(tasks, jobs, rows, progress, stop):
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
     futures = [pool.submit(run_task, t) for t in tasks]
     try:
-        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+        _collect(_as_finished(futures, stop), rows, progress, stop)
     except KeyboardInterrupt:  # stop the runs under way and queued now, rather than at exit
         for process in list(pool._processes.values()):  # (no public API before Python 3.14)
             process.terminate()
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _as_finished(futures, stop: threading.Event, poll_s: float = 0.1):
+    """The futures' results as they finish; KeyboardInterrupt within `poll_s` [s] of Ctrl-C setting
+    `stop`, without waiting for a run to finish (the parent's Ctrl-C only sets the flag, and a
+    blocking wait would resume after it)."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=poll_s, return_when=FIRST_COMPLETED)
+        for fut in done:
+            yield fut.result()
+        if stop.is_set():
+            raise KeyboardInterrupt
 
 
 def connect(scheduler: str):
@@ -410,12 +427,23 @@ def _execute_dask(tasks, scheduler, rows, progress, stop):
     client = connect(scheduler)
     futures = client.map(run_task, tasks, pure=False)
     try:
-        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+        _collect(_dask_finished(as_completed(futures), stop), rows, progress, stop)
     except KeyboardInterrupt:
         client.cancel(futures)
         raise
     finally:
         client.close()
+
+
+def _dask_finished(finished, stop: threading.Event, poll_s: float = 0.1):
+    """The results of a distributed.as_completed as they finish; KeyboardInterrupt within `poll_s`
+    [s] of Ctrl-C setting `stop` (its own iteration waits for the next result)."""
+    while not finished.is_empty():
+        for fut in finished.next_batch(block=False):
+            yield fut.result()
+        if stop.is_set():
+            raise KeyboardInterrupt
+        time.sleep(poll_s)
 
 
 def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers,

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.analysis import Simulator, SimulatorStatus
+from pydrake.systems.framework import EventStatus
 
 from controllers.laws import DEFAULT_LAW, ActuatorModel, make_law
 from controllers.reference import PathReference
@@ -16,9 +17,11 @@ from planner.limits import MAX_SIM_STEPS, MIN_SIM_STEPS, MAX_STEP_MM, check_at_m
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances, build_closed_loop
 from sting_sim.plant import TipParams
+from sting_sim.signals import sigint_deferred
 
 DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
 TIME_MARGIN = 1.5  # the run may last this many times the nominal insertion time
+INTERRUPTED = "interrupted (Ctrl-C)"
 
 
 @dataclass(frozen=True)
@@ -121,12 +124,19 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
 def advance(simulator: Simulator, duration_s: float, period_s: float) -> tuple[str, float]:
     """Run a closed loop to its termination or `duration_s`: (why it ended, wall time [s]).
     The command is constant between controller samples and the dynamics are smooth, so one fixed
-    third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4)."""
+    third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4).
+    Ctrl-C is held back inside Drake and ends the run at the next step (a monitor checks for it
+    after every step): KeyboardInterrupt is then raised here, once Drake has returned."""
     integrator = simulator.get_mutable_integrator()
     integrator.set_maximum_step_size(period_s)
     integrator.set_fixed_step_mode(True)
-    t0 = time.perf_counter()
-    status = simulator.AdvanceTo(duration_s)
+    with sigint_deferred() as stop:
+        simulator.set_monitor(lambda context: EventStatus.ReachedTermination(None, INTERRUPTED) if stop.is_set()
+                              else None)
+        t0 = time.perf_counter()
+        status = simulator.AdvanceTo(duration_s)
+        if stop.is_set():
+            raise KeyboardInterrupt
     ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
     if not ended:
         simulator.AdvancePendingEvents()  # the updates due at the last sample: its outgoing rate

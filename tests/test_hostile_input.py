@@ -475,6 +475,48 @@ def test_ctrl_c_while_simulating_is_one_line_exit_130_and_writes_nothing(small_p
     assert not (tmp_path / "o").exists()
 
 
+def interrupt_during_run(args, cwd=ROOT, settle_s: float = 2.0):
+    """Start `sting-sim ARGS`, Ctrl-C it `settle_s` after pydrake is loaded (its run under way);
+    returns (exit code, seconds from the Ctrl-C to the exit, stderr)."""
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", *map(str, args)], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_until_loaded(proc, "pydrake")
+    time.sleep(settle_s)
+    proc.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    _, stderr = proc.communicate(timeout=300)
+    return proc.returncode, time.monotonic() - sent, stderr
+
+
+def test_a_nested_deferral_shares_the_flag_and_an_ignored_ctrl_c_stays_ignored():
+    import signal
+
+    from sting_sim.signals import sigint_deferred
+
+    with sigint_deferred() as outer:
+        with sigint_deferred() as inner:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs between bytecodes
+        assert inner is outer and outer.is_set()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a study's worker process
+    try:
+        with sigint_deferred() as stop:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN and not stop.is_set()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_ends_a_long_run_at_once_not_when_drake_is_done(small_plan, tmp_path):
+    """At 0.02 mm/s the run takes ~20 s of wall time; a Simulator monitor sees the Ctrl-C at the
+    next step."""
+    code, latency, stderr = interrupt_during_run(["simulate", "--plan", small_plan, "--speed", "0.02",
+                                                  "--out", tmp_path / "o"])
+    assert code == 130 and stderr.strip() == "sting-sim: interrupted", stderr
+    assert latency < 5.0 and not (tmp_path / "o").exists()
+
+
 def test_output_piped_into_head_is_no_traceback(tmp_path):
     entries = [{"start": [0, 0, 0, 0], "goal": [100, 10 + i % 7, 0, 0]} for i in range(3000)]
     (tmp_path / "in.json").write_text(json.dumps(entries))  # ~1 MB of answers, more than a pipe holds

@@ -112,3 +112,13 @@ def test_a_probe_bending_tighter_than_1_mm_is_refused_before_it_overflows_the_fi
     err = capsys.readouterr().err
     assert "kappa_max_per_mm 1e+308 /mm is beyond the limit of 1.0 /mm" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_ctrl_c_during_a_long_3d_run_exits_130_at_once_and_writes_nothing(demo, tmp_path):
+    """At 0.013 mm/s the 85 mm path takes ~50 s of wall time; the Ctrl-C ends it at the next step."""
+    from tests.test_hostile_input import interrupt_during_run
+
+    code, latency, stderr = interrupt_during_run(["simulate3d", "--plan", demo / "plan3d.json", "--speed", "0.013",
+                                                  "--out", tmp_path / "o"], settle_s=5.0)
+    assert code == 130 and stderr.strip() == "sting-sim: interrupted", stderr
+    assert latency < 5.0 and not (tmp_path / "o").exists()

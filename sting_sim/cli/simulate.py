@@ -212,7 +212,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
                        replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
                        dist.seed, replanning.start_from)
-    with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
+    with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
         log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
     if stop.is_set():
         raise KeyboardInterrupt

@@ -91,7 +91,7 @@ def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbanc
 
     plan, volume = load_plan_and_volume(plan_path)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
-    with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
+    with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
         reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p)
     if stop.is_set():
         raise KeyboardInterrupt

@@ -34,7 +34,7 @@ def prepare(name: str):
     """(scenario, its spreads, the selected candidate) planned once, as `sting-sim montecarlo` does."""
     ns = SimpleNamespace(scenario=str(DATA / "scenarios" / f"{name}.toml"), scheduler=None, runs=1, seed=0, jobs=1,
                          controller=None, **{key: None for key in mc.SPREAD_NAMES})
-    ws, spreads, chosen, _ = montecarlo_cmd.prepare(ns)
+    ws, spreads, chosen, *_ = montecarlo_cmd.prepare(ns)
     return ws.scenario, spreads, chosen
 
 

@@ -28,7 +28,7 @@ def main():
     ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), scheduler=None, runs=args.runs, seed=0, jobs=2,
                          controller=["chained"], **{name: None for name in mc.SPREAD_NAMES})
     t0 = time.perf_counter()
-    ws, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)
+    ws, spreads, chosen, controllers, _ = montecarlo_cmd.prepare(ns)
     tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, 0, controllers)
     t_plan = time.perf_counter() - t0
     t2, rows2 = timed(tasks, 2)

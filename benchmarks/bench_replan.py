@@ -31,7 +31,7 @@ def main():
     ns = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), scheduler=None, runs=args.runs, seed=args.seed, jobs=2,
                          controller=["chained"], **{name: None for name in mc.SPREAD_NAMES})
     t0 = time.perf_counter()
-    ws, spreads, chosen, controllers = montecarlo_cmd.prepare(ns)
+    ws, spreads, chosen, controllers, _ = montecarlo_cmd.prepare(ns)
     tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, False, ARMS,
                           replan_start=args.start)
     rows, _ = mc.execute(tasks, 2, None, lambda: None)

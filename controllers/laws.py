@@ -164,6 +164,7 @@ class ChainedForm:
 
 LAWS = {"feedforward": Feedforward, "pi": FrenetPI, "chained": ChainedForm}
 DEFAULT_LAW = "chained"
+DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
 
 
 def make_law(name: str, omega: float | None = None):

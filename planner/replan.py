@@ -99,6 +99,32 @@ class TargetImaging:
 PRIOR_SHIFT_MM = 2.0  # prior std of the full brain shift per axis (the regulariser of predict_target)
 
 
+@dataclass(frozen=True)
+class ShiftFit:
+    """The target observations so far as `predict_target`'s regression needs them: the sums over
+    the observations (depth d [mm], observed (x, y) [mm]) of d^2 and of d (observed - planned),
+    `planned` being the planned target (x, y) [mm]. Adding one costs the same however many came
+    before, so a run's imaging costs what its images do, not their square."""
+
+    planned: tuple[float, float]
+    sum_dd: float = 0.0
+    sum_d_dx: float = 0.0
+    sum_d_dy: float = 0.0
+
+    def add(self, depth_mm: float, xy) -> "ShiftFit":
+        """The fit with the observation of the target at (x, y) [mm] at insertion depth `depth_mm`."""
+        d = float(depth_mm)
+        return replace(self, sum_dd=self.sum_dd + d * d, sum_d_dx=self.sum_d_dx + d * (float(xy[0]) - self.planned[0]),
+                       sum_d_dy=self.sum_d_dy + d * (float(xy[1]) - self.planned[1]))
+
+    def predict(self, arrival_depth_mm: float, length_mm: float, prior_shift_mm: float = PRIOR_SHIFT_MM,
+                sigma_mm: float = 0.3) -> np.ndarray:
+        """The target estimate (x, y) [mm] at insertion depth `arrival_depth_mm`: see predict_target."""
+        ridge = (max(sigma_mm, 1e-3) * length_mm / prior_shift_mm) ** 2
+        b = np.array([self.sum_d_dx, self.sum_d_dy]) / (self.sum_dd + ridge)
+        return np.asarray(self.planned, float) + b * min(max(arrival_depth_mm, 0.0), length_mm)
+
+
 def predict_target(observations, arrival_depth_mm: float, planned_xy, length_mm: float,
                    prior_shift_mm: float = PRIOR_SHIFT_MM, sigma_mm: float = 0.3) -> np.ndarray:
     """The target estimate (x, y) [mm] where the tip will arrive, at depth `arrival_depth_mm`,
@@ -107,12 +133,12 @@ def predict_target(observations, arrival_depth_mm: float, planned_xy, length_mm:
     prior_shift_mm / length_mm (the full shift's prior std over the planned length) and the
     imaging noise `sigma_mm` (ridge regression, the posterior mean): early, when a few noisy
     images span little depth, a straight-line fit extrapolated over the path would multiply
-    their noise; the prior keeps it near the planned target until the data say otherwise."""
-    obs = np.asarray(observations, float).reshape(-1, 3)
-    d, dev = obs[:, 0], obs[:, 1:] - np.asarray(planned_xy, float)
-    ridge = (max(sigma_mm, 1e-3) * length_mm / prior_shift_mm) ** 2
-    b = (d[:, None] * dev).sum(axis=0) / (np.dot(d, d) + ridge)
-    return np.asarray(planned_xy, float) + b * min(max(arrival_depth_mm, 0.0), length_mm)
+    their noise; the prior keeps it near the planned target until the data say otherwise.
+    A run keeps the ShiftFit instead of the observations."""
+    fit = ShiftFit(tuple(map(float, planned_xy)))
+    for d, x, y in np.asarray(observations, float).reshape(-1, 3):
+        fit = fit.add(d, (x, y))
+    return fit.predict(arrival_depth_mm, length_mm, prior_shift_mm, sigma_mm)
 
 
 def smoothed_progress(progress, ds_mm: float) -> float:

@@ -3,7 +3,7 @@
 On the controller periods an image or a scheduled replan is due (`Replanner.due`; on the others
 it leaves its state as it is) it takes the intra-operative target observations (planner.replan.
 TargetImaging, observing the moving target planner.replan.TargetMotion), predicts where the
-target will be when the tip arrives (planner.replan.predict_target), asks planner.replan.
+target will be when the tip arrives (planner.replan.predict_target, from a ShiftFit of them), asks planner.replan.
 replan_reason whether to replan, and if so plans with planner.replan.replan from the current
 path's state at the tip's smoothed progress (start_from "reference", the default) or from the
 tracked tip (its pose smoothed over the last samples, kappa = k_offset x encoder offset). What
@@ -33,7 +33,7 @@ from controllers.systems import VersionedReference, history_size, read_history
 from controllers.tissue_gain import TissueFit, covering_gain_uncertainty, reachable_kappa
 from planner.curvature_path import CurvaturePath
 from planner.fan import PlanQuery
-from planner.replan import (RETRY_FULL_MM, ReplanSettings, ReplanWorld, TargetImaging, TargetMotion, predict_target, replan,
+from planner.replan import (RETRY_FULL_MM, ReplanSettings, ReplanWorld, ShiftFit, TargetImaging, TargetMotion, replan,
                             replan_reason, smoothed_progress, smoothed_tip)
 
 
@@ -57,7 +57,7 @@ class ReplannerState:
     current: VersionedReference
     theta_T: float
     estimate: tuple[float, float]  # where the target will be when the tip arrives
-    observations: tuple  # (depth, x, y) [mm] of every observation so far
+    observations: ShiftFit  # every observation of the target so far
     next_observation: int  # index of the next imaging observation
     next_due_mm: float  # insertion depth of the next scheduled replan
     records: tuple  # one dict per replan (sim.json "replans")
@@ -90,8 +90,8 @@ class Replanner(LeafSystem):
         self._offset = self.DeclareVectorInputPort("offset", 1)
         self._progress = self.DeclareVectorInputPort("progress", 1)
         self._history = self.DeclareVectorInputPort("history", history_size(setup.settings.pose_window))
-        first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned), (),
-                               0, setup.settings.every_mm, ())
+        first = ReplannerState(VersionedReference(reference, 0), setup.theta_T, tuple(setup.motion.planned),
+                               ShiftFit(tuple(setup.motion.planned)), 0, setup.settings.every_mm, ())
         # one abstract state: Drake copies each (copy.deepcopy) twice per unrestricted update
         self._state = self.DeclareAbstractState(AbstractValue.Make(first))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
@@ -125,7 +125,7 @@ class Replanner(LeafSystem):
         k, observations = st.next_observation, st.observations
         while setup.imaging.due(k, depth):
             d, xy = setup.imaging.observe(k, setup.motion)
-            observations += ((float(d), float(xy[0]), float(xy[1])),)
+            observations = observations.add(d, xy)
             k += 1
         new_estimate = k != st.next_observation
         path, reference = st.path, st.current.reference
@@ -138,9 +138,9 @@ class Replanner(LeafSystem):
             current = self.covering(current, tissue)
         if new_estimate:
             arrival = depth + path.length - progress
-            estimate = tuple(float(v) for v in predict_target(observations, arrival, setup.motion.planned,
-                                                              setup.motion.length_mm, setup.settings.prior_shift_mm,
-                                                              sigma_mm=setup.imaging.sigma_mm))
+            estimate = tuple(float(v) for v in observations.predict(arrival, setup.motion.length_mm,
+                                                                    setup.settings.prior_shift_mm,
+                                                                    sigma_mm=setup.imaging.sigma_mm))
         end_x, end_y = reference.end_state()[:2].tolist()
         predicted = float(np.hypot(end_x - estimate[0], end_y - estimate[1]))
         reason = replan_reason(setup.settings, depth, st.next_due_mm, path.length - progress, predicted, new_estimate)

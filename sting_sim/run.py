@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator, SimulatorStatus
 from pydrake.systems.framework import EventStatus
 
-from controllers.laws import DEFAULT_LAW, ActuatorModel, make_law
+from controllers.laws import DEFAULT_LAW, DEFAULT_PERIOD_S, ActuatorModel, make_law
 from controllers.reference import PathReference
 from planner.curvature_path import CurvaturePath
 from planner.errors import InputError
@@ -19,7 +19,6 @@ from sting_sim.diagram import Disturbances, build_closed_loop
 from sting_sim.plant import TipParams
 from sting_sim.signals import sigint_deferred
 
-DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
 TIME_MARGIN = 1.5  # the run may last this many times the nominal insertion time
 INTERRUPTED = "interrupted (Ctrl-C)"
 

@@ -191,6 +191,52 @@ def test_spiral_beyond_a_kilometre_is_refused_without_warnings():
     assert_one_line_error(proc, "within 1e+06 mm of the origin")
 
 
+def cli_error(capsys, *args) -> str:
+    """Run `sting-sim ARGS` in process: it must return 2 with one stderr line `sting-sim: error: ...`
+    and no traceback; returns that line."""
+    from sting_sim.cli import main
+
+    code = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("sting-sim: error: "), err
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "1e-6"], "--observe-every 1e-06 mm is finer than the 0.05 mm inserted in one controller "
+                                  "period (1 mm/s x 0.05 s)"),
+    (["--observe-every", "1e-300"], "--observe-every 1e-300 mm is finer than the 0.05 mm"),
+    (["--observe-every", "0.2", "--speed", "5"], "--observe-every 0.2 mm is finer than the 0.25 mm"),
+    (["--replan-every", "5e-324"], "--replan-every 4.94066e-324 mm is finer than the 0.05 mm"),
+    (["--target-sigma", "1e300"], "--target-sigma 1e+300 mm is beyond the limit of 10 mm"),
+])
+def test_imaging_or_replanning_finer_than_a_controller_period_is_refused(small_plan, tmp_path, capsys, args, words):
+    """An image every 1e-6 mm meant 50 000 images a controller period, each O(images so far):
+    the run never ended."""
+    line = cli_error(capsys, "simulate", "--plan", small_plan, "--target-shift", "1,0", "--replan-every", "5", *args,
+                     "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "1e-6", "--replan-every", "5"], "--observe-every 1e-06 mm is finer than the 0.05 mm"),
+    (["--replan-every", "0", "--replan-every", "1e-300"], "--replan-every 1e-300 mm is finer than the 0.05 mm"),
+    (["--target-sigma", "1e300"], "--target-sigma 1e+300 mm is beyond the limit of 10 mm"),
+])
+def test_a_study_refuses_imaging_finer_than_a_controller_period(tmp_path, capsys, args, words):
+    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, "--quiet", *args, "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args", [["--observe-every", "5"], ["--target-sigma", "0.3"], ["--replan-start", "tip"],
+                                  ["--replan-every", "5"], ["--oracle-preop"]])
+def test_a_3d_study_refuses_the_replanning_options_it_would_ignore(tmp_path, capsys, args):
+    line = cli_error(capsys, "montecarlo", "--scenario", "default3d", "--runs", 2, "--quiet", *args,
+                     "--out", tmp_path / "o")
+    assert f"({args[0]}: on-line replanning is 2-D only)" in line and not (tmp_path / "o").exists()
+
+
 # --- plan.json as read by simulate -----------------------------------------------------------
 
 def _edit(plan, path, value):

@@ -109,7 +109,7 @@ def test_a_run_may_have_its_own_noise_delay_bandwidth_and_speed():
 
     ns = SimpleNamespace(scenario=str(SCENARIO), scheduler=None, runs=1, seed=0, jobs=1, controller=None,
                          **{key: None for key in mc.SPREAD_NAMES})
-    ws, spreads, chosen, _ = prepare(ns)
+    ws, spreads, chosen, *_ = prepare(ns)
     [task] = mc.make_tasks(ws.scenario, spreads, chosen, 1, 5, ["pi"])
     own = replace(task, draw=replace(task.draw, kappa_disturbance=0.0, noise_mm=1.5, noise_deg=3.0, delay_s=0.4),
                   omega=0.2, speed=2.5)

@@ -70,6 +70,20 @@ def test_the_target_prediction_fits_the_shift_rate_and_trusts_few_images_little(
     assert 1.0 < few[0] < 1.0 + 0.5 * 1.6  # three images over 10 mm: shrunk towards the plan
 
 
+def test_the_running_fit_of_many_images_is_the_batch_regression_over_them():
+    from planner.replan import ShiftFit
+
+    rng = np.random.default_rng(4)
+    obs = np.column_stack([np.arange(0.0, 80.0, 0.05), 1.0 + 0.02 * np.arange(0.0, 80.0, 0.05) + rng.normal(0, 0.3, 1600),
+                           2.0 + rng.normal(0, 0.3, 1600)])
+    fit = ShiftFit((1.0, 2.0))
+    for d, x, y in obs:
+        fit = fit.add(d, (x, y))
+    d, dev = obs[:, 0], obs[:, 1:] - [1.0, 2.0]
+    b = (d[:, None] * dev).sum(axis=0) / (d @ d + (0.3 * 80.0 / 2.0) ** 2)
+    assert np.allclose(fit.predict(80.0, 80.0), [1.0, 2.0] + 80.0 * b, rtol=0, atol=1e-12)
+
+
 def test_replans_are_due_every_distance_or_on_a_large_predicted_error_but_never_near_the_end():
     s = ReplanSettings(every_mm=5.0, budget_mm=2.0)
     assert replan_reason(s, 5.0, 5.0, 40.0, 0.5, False) == "scheduled"

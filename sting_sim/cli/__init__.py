@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "all on the same draws (default 0)")
     p.add_argument("--observe-every", type=float, metavar="MM", help="target imaging every MM of insertion (default 5)")
     p.add_argument("--target-sigma", type=float, metavar="MM", help="target imaging noise std per axis (default 0.3)")
-    p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
+    p.add_argument("--replan-start", choices=("tip", "reference"),
                    help="where a replanned path starts: the current path at the tip's progress (default) or the "
                         "tracked tip")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")

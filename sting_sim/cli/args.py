@@ -3,7 +3,7 @@
 import math
 
 from planner.errors import InputError
-from planner.limits import MAX_SEED
+from planner.limits import MAX_NOISE_MM, MAX_SEED, check_at_most
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
@@ -50,3 +50,26 @@ def path(text: str) -> str:
     if not text.strip():
         raise ValueError(text)
     return text
+
+
+def check_replanning(every_mm, observe_every_mm: float, sigma_mm: float, speed_mm_s: float, period_s: float) -> None:
+    """InputError (naming the option) unless the replanning spacings `every_mm` [mm] are each 0
+    (off) or at least the insertion of one controller period, speed x period [mm]; imaging every
+    `observe_every_mm` at least that too; and the imaging noise `sigma_mm` finite, >= 0 and within
+    the tracker-noise limit. Images and replans are taken only at the controller's samples, so a
+    finer spacing is no finer: it only piles up images at one sample (1e-6 mm took 50 000 a
+    period, without end)."""
+    values = [("--replan-every", e) for e in every_mm] + [("--observe-every", observe_every_mm),
+                                                          ("--target-sigma", sigma_mm)]
+    for name, v in values:
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
+    if observe_every_mm <= 0:
+        raise InputError(f"--observe-every must be > 0 mm, got {observe_every_mm}")
+    check_at_most("--target-sigma", sigma_mm, MAX_NOISE_MM, "mm")
+    step = speed_mm_s * period_s
+    for name, v in values[:-1]:
+        if 0 < v < step * (1 - 1e-9):  # (a spacing of exactly one period, speed x period, rounded)
+            raise InputError(f"{name} {v:g} mm is finer than the {step:g} mm inserted in one controller period "
+                             f"({speed_mm_s:g} mm/s x {period_s:g} s): images and replans are taken at most "
+                             f"once a period")

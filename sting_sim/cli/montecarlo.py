@@ -11,7 +11,7 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from controllers.laws import DEFAULT_LAW, LAWS
+from controllers.laws import DEFAULT_LAW, DEFAULT_PERIOD_S, LAWS
 from planner.errors import InputError
 from planner.io import atomic_write_bytes, atomic_write_json, check_output_dir, output_batch
 from planner.limits import MAX_JOBS, MAX_RUNS, check_at_most
@@ -19,7 +19,7 @@ from planner.bundled import resolve_scenario
 from planner.workspace import Workspace, plan
 from planner.workspace3d import Workspace3D
 from sting_sim import montecarlo as mc
-from sting_sim.cli.args import check_seed
+from sting_sim.cli.args import check_replanning, check_seed
 from sting_sim.signals import sigint_deferred
 
 from sting_sim.cli import INTERRUPTED_EXIT
@@ -45,18 +45,14 @@ def _check_args(args) -> list[str]:
     return list(dict.fromkeys(controllers))
 
 
-def replan_arms(args) -> tuple[list[float], float, float]:
+def replan_arms(args, speed_mm_s: float, period_s: float = DEFAULT_PERIOD_S) -> tuple[list[float], float, float]:
     """The --replan-every values (default [0]: the pre-operative plan), --observe-every and
-    --target-sigma [mm], checked: finite and >= 0, imaging every > 0 mm."""
+    --target-sigma [mm], checked as simulate checks them (check_replanning) for runs at
+    `speed_mm_s` and `period_s`."""
     everies = [0.0] if not getattr(args, "replan_every", None) else args.replan_every
     observe = 5.0 if getattr(args, "observe_every", None) is None else args.observe_every
     sigma = 0.3 if getattr(args, "target_sigma", None) is None else args.target_sigma
-    for name, v in [("--replan-every", e) for e in everies] + [("--observe-every", observe),
-                                                               ("--target-sigma", sigma)]:
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
-    if observe <= 0:
-        raise InputError(f"--observe-every must be > 0 mm, got {observe}")
+    check_replanning(everies, observe, sigma, speed_mm_s, period_s)
     return list(dict.fromkeys(float(e) for e in everies)), float(observe), float(sigma)
 
 
@@ -69,24 +65,37 @@ def is_3d(scenario) -> bool:
 
 
 def prepare(args):
-    """(workspace, spreads, selected candidate, controllers) from the command line; a Workspace3D
-    for a 3-D scenario."""
+    """(workspace, spreads, selected candidate, controllers, (replan-every arms, observe-every,
+    target-sigma)) from the command line, every option checked before planning; a Workspace3D for
+    a 3-D scenario."""
     controllers = _check_args(args)
     if is_3d(args.scenario):
-        if args.oracle_preop or any(getattr(args, "replan_every", None) or ()):
-            raise InputError(f"{args.scenario} is a 3-D scenario: its study follows the pre-operative plan "
-                             "(--oracle-preop and --replan-every are 2-D only)")
+        _refuse_replanning_options_3d(args)
         ws = Workspace3D.from_scenario(args.scenario)
     else:
         ws = Workspace.from_scenario(args.scenario)
     scenario = ws.scenario
     overrides = {name: getattr(args, name, None) for name in mc.SPREAD_NAMES}
     spreads = mc.spreads_from(scenario.montecarlo, overrides, str(args.scenario))
+    arms = replan_arms(args, ws.probe.speed_mm_s)
     with threadpool_limits(limits=1):  # as in the workers: see sting_sim.montecarlo
         chosen = plan(ws.query(), ws).selected_candidate
     if chosen is None:
         raise InputError(f"{args.scenario}: no feasible path to follow")
-    return ws, spreads, chosen, controllers
+    return ws, spreads, chosen, controllers, arms
+
+
+def _refuse_replanning_options_3d(args) -> None:
+    """InputError for the options of on-line replanning, which a 3-D study does not have yet."""
+    given = [option for option, value in (("--oracle-preop", getattr(args, "oracle_preop", False)),
+                                          ("--replan-every", any(getattr(args, "replan_every", None) or ())),
+                                          ("--observe-every", getattr(args, "observe_every", None) is not None),
+                                          ("--target-sigma", getattr(args, "target_sigma", None) is not None),
+                                          ("--replan-start", getattr(args, "replan_start", None) is not None))
+             if value]
+    if given:
+        raise InputError(f"{args.scenario} is a 3-D scenario: its study follows the pre-operative plan "
+                         f"({', '.join(given)}: on-line replanning is 2-D only)")
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -119,15 +128,15 @@ def print_summary(summary: dict) -> None:
 def run(args) -> int:
     out = Path(args.out)
     check_output_dir(out)
-    ws, spreads, chosen, controllers = prepare(args)
+    ws, spreads, chosen, controllers, (everies, observe, sigma) = prepare(args)
     if args.scheduler:
         mc.connect(args.scheduler).close()  # fail fast, before any work, if it is unreachable
-    everies, observe, sigma = replan_arms(args)
+    replan_start = getattr(args, "replan_start", None) or "reference"
     if isinstance(ws, Workspace3D):
         tasks = mc.make_tasks_3d(ws.scenario.path, spreads, chosen, args.runs, args.seed, controllers)
     else:
         tasks = mc.make_tasks(ws.scenario, spreads, chosen, args.runs, args.seed, controllers, args.oracle_preop,
-                              everies, observe, sigma, getattr(args, "replan_start", "reference"))
+                              everies, observe, sigma, replan_start)
     arms = list(dict.fromkeys(t.arm for t in tasks))
     with sigint_deferred() as stop:  # from here on Ctrl-C only stops the study: what finished is written
         with tqdm(total=len(tasks), unit="run", desc="montecarlo", disable=args.quiet) as bar:
@@ -137,7 +146,7 @@ def run(args) -> int:
         summary = {"schema": mc.SCHEMA, "scenario": str(args.scenario), "seed": args.seed, "runs": args.runs,
                    "controllers": controllers, "oracle_preop": args.oracle_preop, "replan_every_mm": everies,
                    "observe_every_mm": observe, "target_sigma_mm": sigma,
-                   "replan_start": getattr(args, "replan_start", "reference"),
+                   "replan_start": replan_start,
                    "arms": [{"name": t.arm, "controller": t.controller, "replan_every_mm": t.replan_every_mm,
                              "oracle_preop": t.oracle_preop} for t in {t.arm: t for t in tasks}.values()],
                    "spreads": asdict(spreads), "completed": len(rows), "interrupted": interrupted,

@@ -19,7 +19,7 @@ from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, M
 from planner.planfile import LoadedPlan, read_plan
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
-from sting_sim.cli.args import check_seed, parse_floats
+from sting_sim.cli.args import check_replanning, check_seed, parse_floats
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
@@ -80,17 +80,10 @@ class ReplanOptions:
     start_from: str = "reference"  # planner.replan.ReplanSettings.start_from
 
 
-def replan_options_from_args(args) -> ReplanOptions:
-    """Validated replanning options: finite, >= 0 distances and sigma, imaging every > 0 mm."""
+def replan_options_from_args(args, config: RunConfig) -> ReplanOptions:
+    """Validated replanning options (check_replanning), for a run at `config`'s speed and period."""
     shift = (0.0, 0.0) if args.target_shift is None else parse_floats(args.target_shift, 2, "--target-shift")
-    values = {"--replan-every": args.replan_every, "--observe-every": args.observe_every,
-              "--target-sigma": args.target_sigma}
-    for name, v in values.items():
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
-    if args.observe_every <= 0:
-        raise InputError(f"--observe-every must be > 0 mm, got {args.observe_every}")
-    check_at_most("--target-sigma", args.target_sigma, MAX_NOISE_MM, "mm")
+    check_replanning([args.replan_every], args.observe_every, args.target_sigma, config.speed, config.period_s)
     return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma,
                          getattr(args, "replan_start", "reference"))
 
@@ -280,7 +273,7 @@ def run_simulate(args) -> int:
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
-    replanning = replan_options_from_args(args)
+    replanning = replan_options_from_args(args, config)
     run = run_plan(Path(args.plan), probe, config, dist, replanning)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)

@@ -237,6 +237,18 @@ def test_a_3d_study_refuses_the_replanning_options_it_would_ignore(tmp_path, cap
     assert f"({args[0]}: on-line replanning is 2-D only)" in line and not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("command", ["spiral", "plan", "plan3d", "simulate3d", "demo3d", "simulate", "demo",
+                                     "montecarlo", "riskmap"])
+def test_every_usage_error_begins_as_every_other_error(capsys, command):
+    from sting_sim.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([command, "--no-such-option"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("sting-sim: error: ") and ("--no-such-option" in err or "required" in err), err
+
+
 # --- plan.json as read by simulate -----------------------------------------------------------
 
 def _edit(plan, path, value):

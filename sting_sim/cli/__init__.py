@@ -25,7 +25,10 @@ class _Parser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\.?\d")  # argparse's own takes only '-5' or '-.5'
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        """Exit 2 with `sting-sim: error: [COMMAND: ]MESSAGE`, the form of every other error (a
+        subcommand's parser is named 'sting-sim COMMAND')."""
+        root, _, command = self.prog.partition(" ")
+        self.exit(2, f"{root}: error: {command + ': ' if command else ''}{message}\n")
 
 
 def _version() -> str:

@@ -157,8 +157,9 @@ def _umask() -> int:
 
 
 def atomic_write_json(path, obj) -> None:
-    """Write `obj` as indented JSON, atomically."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode())
+    """Write `obj` as indented JSON, atomically; standard JSON only (ValueError for a NaN or an
+    infinity, which JSON has not: writers give None for a number that is not finite)."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode())
 
 
 def check_output_dir(path, what: str = "--out") -> None:

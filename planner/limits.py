@@ -5,6 +5,7 @@ They are far beyond any real use, and low enough that no input can exhaust the m
 or run for hours: a bad value fails in a second with one line instead.
 """
 
+import math
 import os
 
 from planner.errors import InputError
@@ -58,6 +59,18 @@ MAX_OMEGA = 1.0
 MAX_NOISE_MM = 10.0
 MAX_NOISE_DEG = 30.0
 
+# Registration error of the entry pose (image to patient: 1-3 mm and a few degrees in practice),
+# a run's own (simulate3d --registration) or a study's spread of it per axis: within the tracker's
+# noise limits above.
+MAX_REGISTRATION_MM = MAX_NOISE_MM
+MAX_REGISTRATION_DEG = MAX_NOISE_DEG
+
+# A study's spreads of the tissue and the target: a drawn gain error is clipped to +-0.9 (a gain
+# stays positive), so a spread beyond 100 % only piles the draws up at the clip; brain shift is
+# reported up to about 2 cm at the cortex and less in depth.
+MAX_GAIN_ERROR_STD = 1.0
+MAX_TARGET_SHIFT_MM = 20.0
+
 # Additive curvature disturbance [1/mm]: 1 /mm bends the tip on a 1 mm radius, a hundred times
 # what a STING probe can steer.
 MAX_KAPPA_DISTURBANCE = 1.0
@@ -99,8 +112,25 @@ def check_at_most(what: str, value: float, limit: float, unit: str = "") -> None
     """InputError '<what> <value> <unit> is beyond the limit of <limit> <unit>' when value > limit."""
     if value > limit:
         unit = f" {unit}" if unit else ""
-        raise InputError(f"{what} {_fmt(value)}{unit} is beyond the limit of {_fmt(limit)}{unit}")
+        raise InputError(f"{what} {fmt_number(value)}{unit} is beyond the limit of {fmt_number(limit)}{unit}")
 
 
-def _fmt(value) -> str:
-    return str(value) if isinstance(value, int) else f"{value:g}"
+def check_registration(position_mm: float, rotation_rad: float,
+                       names=("--registration position", "--registration rotation")) -> None:
+    """InputError, naming `names` (position, rotation), unless a registration error of the entry
+    pose, or a study's spread of it, is within MAX_REGISTRATION_MM [mm] of position and
+    MAX_REGISTRATION_DEG of rotation (given in rad: 1e308 rad has no degrees in a float)."""
+    check_at_most(names[0], position_mm, MAX_REGISTRATION_MM, "mm")
+    if not rotation_rad <= math.radians(MAX_REGISTRATION_DEG):
+        deg = math.degrees(rotation_rad)
+        shown = f"{deg:g} deg" if math.isfinite(deg) else f"{rotation_rad:g} rad"
+        raise InputError(f"{names[1]} {shown} is beyond the limit of {MAX_REGISTRATION_DEG:g} deg")
+
+
+def fmt_number(value) -> str:
+    """A number for a one-line message: an integer in full up to 20 digits, else its first digits
+    and how many it has (a 400-digit --runs would fill the line); a float by %g."""
+    if not isinstance(value, int):
+        return f"{value:g}"
+    digits = str(abs(value))
+    return str(value) if len(digits) <= 20 else f"{'-' if value < 0 else ''}{digits[:6]}...({len(digits)} digits)"

@@ -25,7 +25,8 @@ from threadpoolctl import threadpool_limits
 
 from planner.errors import InputError
 from planner.io import finite_float
-from planner.limits import MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
+from planner.limits import (MAX_DELAY_S, MAX_GAIN_ERROR_STD, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM,
+                            MAX_TARGET_SHIFT_MM, check_at_most, check_registration)
 from planner.scenario import Scenario
 from sting_sim.signals import sigint_deferred
 
@@ -67,8 +68,11 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
             raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
     for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
                              ("noise_deg", MAX_NOISE_DEG, "deg"),
-                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm")):
+                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm"),
+                             ("gain_error_std", MAX_GAIN_ERROR_STD, ""), ("target_shift_mm", MAX_TARGET_SHIFT_MM, "mm")):
         check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
+    check_registration(values.get("registration_mm", 0.0), math.radians(values.get("registration_deg", 0.0)),
+                       ("montecarlo.registration_mm", "montecarlo.registration_deg"))
     return Spreads(**values)
 
 

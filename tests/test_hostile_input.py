@@ -249,6 +249,59 @@ def test_every_usage_error_begins_as_every_other_error(capsys, command):
     assert err.startswith("sting-sim: error: ") and ("--no-such-option" in err or "required" in err), err
 
 
+@pytest.mark.parametrize("scenario", ["default", "default3d"])
+@pytest.mark.parametrize("option, words", [
+    ("--registration-mm", "montecarlo.registration_mm 1e+308 mm is beyond the limit of 10 mm"),
+    ("--registration-deg", "montecarlo.registration_deg 1e+308 deg is beyond the limit of 30 deg"),
+    ("--target-shift-mm", "montecarlo.target_shift_mm 1e+308 mm is beyond the limit of 20 mm"),
+    ("--gain-error-std", "montecarlo.gain_error_std 1e+308 is beyond the limit of 1"),
+])
+def test_every_study_spread_is_bounded_as_a_run_is(tmp_path, capsys, scenario, option, words):
+    """At 1e308 the rows read 'error: ValueError', summary.json held NaN and Infinity, exit 0."""
+    line = cli_error(capsys, "montecarlo", "--scenario", scenario, "--runs", 2, "--quiet", option, "1e308",
+                     "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+def test_a_scenarios_own_spreads_meet_the_same_bounds(tmp_path, capsys):
+    text = SCENARIO.read_text().replace("registration_deg = 1.0", "registration_deg = 1e308")
+    text = text.replace('"../maps/', f'"{ROOT}/data/maps/').replace('"../../models/', f'"{ROOT}/models/')
+    (tmp_path / "s.toml").write_text(text)
+    line = cli_error(capsys, "montecarlo", "--scenario", tmp_path / "s.toml", "--runs", 2, "--quiet",
+                     "--out", tmp_path / "o")
+    assert "montecarlo.registration_deg 1e+308 deg is beyond the limit of 30 deg" in line
+
+
+@pytest.mark.parametrize("registration, words", [
+    ("1e308,0,0,0,0,0", "--registration position 1e+308 mm is beyond the limit of 10 mm"),
+    ("1e300,1e300,1e300,0,0,0", "--registration position 1.73205e+300 mm is beyond the limit of 10 mm"),
+    ("0,0,0,1e308,1e308,0", "--registration rotation 1.41421e+308 rad is beyond the limit of 30 deg"),
+    ("0,0,0,0,1,0", "--registration rotation 57.2958 deg is beyond the limit of 30 deg"),
+])
+def test_a_huge_registration_is_one_line_and_no_warning(tmp_path, capsys, registration, words):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's overflow warning in the norm reached stderr
+        line = cli_error(capsys, "simulate3d", "--plan", tmp_path / "plan3d.json", "--registration", registration,
+                         "--out", tmp_path / "o")
+    assert words in line
+
+
+def test_json_outputs_are_standard_json_or_nothing(tmp_path):
+    from planner.io import atomic_write_json
+
+    with pytest.raises(ValueError):
+        atomic_write_json(tmp_path / "s.json", {"rate": float("nan")})
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("value", ["-inf", "-nan", "-Infinity"])
+def test_a_negative_infinity_is_a_value_not_an_option(tmp_path, capsys, value):
+    line = cli_error(capsys, "simulate", "--plan", tmp_path / "plan.json", "--speed", value, "--out", tmp_path / "o")
+    assert "--speed must be a positive number of mm/s" in line
+
+
 # --- plan.json as read by simulate -----------------------------------------------------------
 
 def _edit(plan, path, value):

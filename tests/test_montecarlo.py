@@ -194,11 +194,18 @@ def test_a_run_that_raises_becomes_a_failed_row(monkeypatch):
     assert row["error"] == "RuntimeError: tip starts off the map" and row["end_reason"].startswith("error")
 
 
-def test_runs_that_all_fail_still_give_all_three_files(cli, tmp_path):
-    """A registration error of a metre starts every tip off the map: three failed rows, a 0 %
-    success rate whose Wilson interval starts exactly at 0, and the figure."""
-    proc = mc(cli, tmp_path, "--registration-mm", "1000", runs=3)
-    assert proc.returncode == 0, proc.stderr
+def test_runs_that_all_fail_still_give_all_three_files(tmp_path, monkeypatch, capsys):
+    """Every run raises (as a start off the map did): three failed rows, a 0 % success rate whose
+    Wilson interval starts exactly at 0, and the figure."""
+    from sting_sim import montecarlo
+    from sting_sim.cli import main
+
+    def off_the_map(task):
+        raise ValueError("the tip starts off the map")
+
+    monkeypatch.setattr(montecarlo, "_run_task", off_the_map)
+    assert main(["montecarlo", "--scenario", str(SCENARIO), "--runs", "3", "--seed", "5", "--quiet",
+                 "--out", str(tmp_path)]) == 0, capsys.readouterr().err
     rows = read_rows(tmp_path / "runs.csv")
     assert len(rows) == 3 and not any(r["passed"] == "True" for r in rows)
     summary = json.loads((tmp_path / "summary.json").read_text())["per_controller"]["chained"]

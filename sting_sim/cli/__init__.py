@@ -22,7 +22,8 @@ class _Parser(argparse.ArgumentParser):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self._negative_number_matcher = re.compile(r"^-\.?\d")  # argparse's own takes only '-5' or '-.5'
+        # argparse's own takes only '-5' or '-.5'; '-inf' and '-nan' are values too, refused as such
+        self._negative_number_matcher = re.compile(r"^-(\.?\d|inf|nan)", re.IGNORECASE)
 
     def error(self, message):
         """Exit 2 with `sting-sim: error: [COMMAND: ]MESSAGE`, the form of every other error (a

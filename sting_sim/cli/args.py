@@ -3,7 +3,7 @@
 import math
 
 from planner.errors import InputError
-from planner.limits import MAX_NOISE_MM, MAX_SEED, check_at_most
+from planner.limits import MAX_NOISE_MM, MAX_SEED, check_at_most, fmt_number
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
@@ -41,7 +41,7 @@ def integer(text: str) -> int:
 def check_seed(seed: int, what: str = "--seed") -> None:
     """InputError unless 0 <= seed <= MAX_SEED."""
     if not 0 <= seed <= MAX_SEED:
-        raise InputError(f"{what} must lie in 0..{MAX_SEED}, got {seed}")
+        raise InputError(f"{what} must lie in 0..{MAX_SEED}, got {fmt_number(seed)}")
 
 
 def path(text: str) -> str:

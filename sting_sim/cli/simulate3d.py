@@ -13,7 +13,7 @@ from controllers.reference3d import PathReference3D
 from planner.bundled import DEFAULT_PROBE
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
-from planner.limits import MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
+from planner.limits import check_registration
 from planner.planfile3d import LoadedPlan3D, read_plan3d
 from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
@@ -42,10 +42,7 @@ def disturbances3d_from_args(args) -> Disturbances3D:
               "noise_mm": args.noise_mm, "noise_deg": args.noise_deg, "delay_s": args.delay}
     check_disturbances(values, args.seed)
     registration = parse_floats(args.registration, 6, "--registration") if args.registration is not None else (0.0,) * 6
-    check_at_most("--registration position", float(np.linalg.norm(registration[:3])), MAX_NOISE_MM, "mm")
-    rotation = math.hypot(*registration[3:])  # rad; may be 1e308, whose degrees would overflow
-    if not rotation <= math.radians(MAX_NOISE_DEG):
-        raise InputError(f"--registration rotation {rotation:g} rad is beyond the limit of {MAX_NOISE_DEG:g} deg")
+    check_registration(math.hypot(*registration[:3]), math.hypot(*registration[3:]))  # (hypot: no overflow warning)
     return Disturbances3D(gain_error=args.gain_error, kappa_disturbance=kappa_d, noise_mm=args.noise_mm,
                           noise_deg=args.noise_deg, delay_s=args.delay, initial_error=registration, seed=args.seed)
 

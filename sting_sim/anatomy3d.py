@@ -102,15 +102,21 @@ def mask_surface(mask: np.ndarray, grid: VoxelGrid, step_voxels: int = 1,
                  smoothing_mm: float = SMOOTHING_MM) -> SurfaceMesh | None:
     """The boundary of `mask` (bool, grid.shape) in world coordinates [mm]: the 0.5 level of the
     mask smoothed by a Gaussian of `smoothing_mm` (per axis in voxels by the voxel sizes), padded
-    by one voxel so that it closes at the volume's faces; None when the mask is empty."""
+    by one voxel so that it closes at the volume's faces; None when the mask is empty. A mask
+    thinner than the smoothing (a brain one voxel thick, a speck) is drawn unsmoothed, and where
+    marching cubes at `step_voxels` misses it (it samples every step-th voxel, so a sheet one voxel
+    thick is found or not by the parity of its slice) it is drawn at every voxel."""
     from skimage.measure import marching_cubes
 
     if not mask.any():
         return None
-    smooth = ndi.gaussian_filter(np.pad(mask, 1).astype(np.float32), smoothing_mm / grid.voxel_sizes_mm)
-    if smooth.max() <= 0.5:  # a speck thinner than the smoothing vanishes
-        return None
-    verts, faces, _, _ = marching_cubes(smooth, 0.5, step_size=step_voxels, allow_degenerate=False)
+    padded = np.pad(mask, 1).astype(np.float32)
+    smooth = ndi.gaussian_filter(padded, smoothing_mm / grid.voxel_sizes_mm)
+    level_set = smooth if smooth.max() > 0.5 else padded
+    try:
+        verts, faces, _, _ = marching_cubes(level_set, 0.5, step_size=step_voxels, allow_degenerate=False)
+    except RuntimeError:  # "No surface found": the coarse step stepped over it
+        verts, faces, _, _ = marching_cubes(level_set, 0.5, step_size=1, allow_degenerate=False)
     world = grid.voxel_to_world(verts - 1.0)  # undo the padding: voxel centres at integers
     mesh = SurfaceMesh(world, faces.astype(np.int32))
     if mesh.enclosed_volume_mm3() < 0:  # a left-handed (flipped) affine mirrors the winding

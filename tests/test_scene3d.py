@@ -101,6 +101,33 @@ def html_commands(html: str) -> list[dict]:
     return [msgpack.unpackb(base64.b64decode(u), raw=False, strict_map_key=False) for u in urls]
 
 
+def _sheet(k: int) -> RiskVolume:
+    """A brain one voxel thick: Accessible in slice k of 10 mm voxels, Avoid around it."""
+    levels = np.full((30, 30, 6), 255, np.uint8)
+    levels[5:25, 5:25, k] = 0
+    return RiskVolume(levels, VoxelGrid(levels.shape, np.diag([2.0, 2.0, 10.0, 1.0])))
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_a_brain_one_voxel_thick_is_drawn_whatever_the_parity_of_its_slice(k):
+    """Marching cubes at the brain's step of 2 voxels stepped over slice 2 ("No surface found",
+    after planning); the surface is then drawn at every voxel."""
+    brain = anatomy_meshes(_sheet(k)).brain
+    z = brain.vertices_mm[:, 2]
+    assert brain.n_triangles > 100 and 10.0 * k - 10.0 <= z.min() < z.max() <= 10.0 * k + 10.0  # within a voxel
+
+
+def test_plan3d_in_a_brain_one_voxel_thick_writes_its_scene(tmp_path, capsys):
+    from planner.volume import save_risk_volume
+    from sting_sim.cli import main
+
+    save_risk_volume(_sheet(2), tmp_path / "sheet.nii.gz")
+    code = main(["plan3d", "--volume", str(tmp_path / "sheet.nii.gz"), "--start", "12,30,20,1,0,0",
+                 "--target", "40,31,20", "--count", "5", "--out", str(tmp_path / "o")])
+    assert code in (0, 3), capsys.readouterr().err
+    assert (tmp_path / "o" / "plan3d.html").stat().st_size > 10_000
+
+
 def _assert_self_contained(html: str) -> None:
     assert not re.search(r"<(script|link|img)[^>]+(src|href)\s*=", html)
     literal_fetches = re.findall(r'fetch\("([^"]{0,30})', html)

@@ -76,11 +76,16 @@ def check_start_curvature(path: CurvaturePath, probe: ProbeModel) -> None:
                          f"kappa_max / (1 + gain_uncertainty), the most execution can guarantee; plan again")
 
 
+def check_speed(speed_mm_s: float, period_s: float) -> None:
+    """InputError unless the insertion speed [mm/s] inserts at most MAX_STEP_MM a period [s]."""
+    check_at_most("the insertion speed", speed_mm_s, MAX_STEP_MM / period_s, "mm/s")
+
+
 def check_run_size(length_mm: float, speed_mm_s: float, period_s: float) -> None:
     """InputError unless the run, TIME_MARGIN times the insertion time length / speed, takes at
     most MAX_SIM_STEPS controller periods (a too slow speed would run for hours and fill memory)
     and inserts at most MAX_STEP_MM a period."""
-    check_at_most("the insertion speed", speed_mm_s, MAX_STEP_MM / period_s, "mm/s")
+    check_speed(speed_mm_s, period_s)
     steps = TIME_MARGIN * length_mm / speed_mm_s / period_s
     if steps < MIN_SIM_STEPS:
         raise InputError(f"a {length_mm:.3g} mm path at {speed_mm_s:g} mm/s takes {steps:.3g} controller steps, "

@@ -22,7 +22,7 @@ from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_replanning, check_seed, parse_floats
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
-from sting_sim.run import RunConfig, SimLog, simulate
+from sting_sim.run import RunConfig, SimLog, check_speed, simulate
 from sting_sim.scoring import outside_design_range, score
 from sting_sim.signals import sigint_deferred
 
@@ -108,6 +108,7 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
     speed = probe.speed_mm_s if args.speed is None else args.speed
     if not (math.isfinite(speed) and speed > 0):
         raise InputError(f"--speed must be a positive number of mm/s, got {speed}")
+    check_speed(speed, RunConfig.period_s)
     if args.omega is not None and not MIN_OMEGA <= args.omega <= MAX_OMEGA:
         raise InputError(f"--omega must be a bandwidth in [{MIN_OMEGA:g}, {MAX_OMEGA:g}] rad/mm, got {args.omega}")
     return RunConfig(controller=args.controller, omega=args.omega, speed=speed)

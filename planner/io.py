@@ -122,6 +122,12 @@ def finite_float(value, where: str) -> float:
     return out
 
 
+def check_weights(weights, what: str = "weights") -> None:
+    """InputError unless eq. 10's weights (alpha, beta, gamma) are >= 0 and sum to 1 (to 1e-9)."""
+    if any(w < 0 for w in weights) or abs(sum(weights) - 1) > 1e-9:
+        raise InputError(f"{what} must be >= 0 and sum to 1, got {tuple(weights)}")
+
+
 def short_repr(value) -> str:
     """repr(value), cut to ~40 characters for a one-line message."""
     text = repr(value)

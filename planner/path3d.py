@@ -103,6 +103,8 @@ def check_frame(R, what: str = "start frame R0") -> np.ndarray:
         raise InputError(f"{what} must be a 3x3 rotation matrix [T N1 N2], got shape {R.shape}")
     if not np.all(np.isfinite(R)):
         raise InputError(f"{what} has a NaN or infinite entry")
+    if np.abs(R).max() > 1 + ORTHONORMAL_TOL:  # no rotation has one (and 1e300 would overflow R^T R)
+        raise InputError(f"{what} must be orthonormal and right-handed; it has an entry {np.abs(R).max():g} beyond +-1")
     gram_error = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
     if not np.all(gram_error <= ORTHONORMAL_TOL) or not np.all(np.abs(np.linalg.det(R) - 1) <= ORTHONORMAL_TOL):
         raise InputError(f"{what} must be orthonormal and right-handed (R^T R = I, det R = 1 to "

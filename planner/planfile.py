@@ -11,24 +11,23 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.curvature_path import CurvaturePath
+from planner.curvature_path import CurvaturePath, curvature_bounds_batch
 from planner.errors import InputError
-from planner.fan import VIOLATIONS, PlanResult
-from planner.io import finite_float, read_json
-from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM, MAX_PATH_SAMPLES, MAX_PLAN_CANDIDATES
+from planner.fan import PlanResult
+from planner.limits import MAX_PATH_COEFFS
+from planner.names import METHODS, OPTIMIZERS
+from planner.planfile_common import (END_HEADING_TOL_RAD, KAPPA_TOL, PATH_SPACING_MM, Fields, candidates, check_bounds,
+                                     check_start_and_end, check_target_kappa, constraints, exact_bounds,
+                                     number_or_null, read_record, selected, weights)
 from planner.probe import ProbeModel
 from planner.riskmap import RiskMap
+from planner.spiral import wrap_angle
 
 SCHEMA = "sting-plan/1"
-PATH_SPACING_MM = 0.5
 FRAME = ("origin at the map image's bottom-left corner; x right (columns), y up (rows from the "
          "bottom); theta counter-clockwise from +x")
 UNITS = {"length": "mm", "angle": "rad", "curvature": "1/mm", "curvature_rate": "1/mm^2",
          "coeffs": "coeffs[i] in 1/mm^(i+1), s in mm"}
-
-
-def number_or_null(v):
-    return None if v is None or not math.isfinite(v) else float(v)
 
 
 def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenario_name: str,
@@ -86,14 +85,12 @@ def plan_record(result: PlanResult, riskmap: RiskMap, probe: ProbeModel, scenari
     return record
 
 
-STATUSES = ("feasible", *VIOLATIONS, "no_convergence")
-
-
 @dataclass(frozen=True)
 class LoadedPlan:
     """What a follower needs from plan.json, checked: the selected path and its arrival heading
-    theta_T [rad] and peak |kappa| [1/mm], the target (x, y) [mm], the limits, the map, the
-    selected path as sampled (x, y) [mm], and every candidate that has a path as (status, path)."""
+    theta_T [rad], its exact peak |kappa| [1/mm] and |dkappa/ds| [1/mm^2] (from its polynomial),
+    the target (x, y) [mm], the limits, the map, the selected path sampled as (x, y) [mm], and
+    every candidate that has a path as (status, path)."""
 
     record: dict
     path: CurvaturePath
@@ -109,131 +106,82 @@ class LoadedPlan:
     peak_kappa: float
     sampled_xy: tuple[np.ndarray, np.ndarray]
     candidates: list[tuple[str, CurvaturePath]]
+    peak_dkappa: float = 0.0
 
 
 def read_plan(path) -> LoadedPlan:
     """Read and check a plan.json; InputError (one line, naming the field) for a missing, corrupt
-    or wrong-schema file, a missing, null or non-finite field, or a `selected` that is not the
-    index of a feasible candidate."""
+    or wrong-schema file, a missing, null, non-finite or out-of-range field (every field a
+    follower reads, replanning's query included: planner.planfile_common), a `selected` that is
+    not the index of a feasible candidate, or a selected path that is no longer what the plan
+    says (its exact curvature bounds beyond the constraints, its start curvature not the start's,
+    its end not at the target)."""
     path = Path(path)
-    rec = read_json(path, "plan")
-    if not isinstance(rec, dict) or rec.get("schema") != SCHEMA:
-        got = rec.get("schema") if isinstance(rec, dict) else type(rec).__name__
-        raise InputError(f"{path}: not a {SCHEMA} plan (schema {got!r})")
-    f = _Fields(path)
+    rec, f = read_record(path, SCHEMA)
     start = f.numbers(rec, "start", ("x", "y", "theta", "kappa"))
+    f.angle(start[2], "start.theta")
     target = f.numbers(rec, "target", ("x", "y", "kappa"))
-    cons = f.numbers(rec, "constraints", ("kappa_max", "dkappa_max", "clearance_mm"))
-    if min(cons) <= 0:
-        raise InputError(f"{path}: malformed plan: constraints must be positive, got {cons}")
+    cons = constraints(f, rec)
+    check_target_kappa(f, abs(target[2]), cons[0])
+    weights(f, rec)
+    f.choice(rec, "method", METHODS)
+    f.choice(rec, "optimizer", OPTIMIZERS)
+    f.string(rec, "frame")
     map_rec = f.table(rec, "map")
     map_file = f.optional_str(map_rec, "map.file")
     sha = f.string(map_rec, "map.sha256")
     sidecar_sha = f.optional_str(map_rec, "map.sidecar_sha256")
     mm_per_px = f.number(map_rec.get("mm_per_px"), "map.mm_per_px")
-    cands = rec.get("candidates")
-    if not isinstance(cands, list) or not cands:
-        raise InputError(f"{path}: malformed plan: 'candidates' must be a non-empty list")
-    if len(cands) > MAX_PLAN_CANDIDATES:
-        raise InputError(f"{path}: {len(cands)} candidates is beyond the limit of {MAX_PLAN_CANDIDATES}")
-    sel = _selected(rec.get("selected"), cands, path)
-    pose = start[:3]
-    paths = [_candidate_path(pose, f.candidate(cands, i), f, i) for i in range(len(cands))]
-    lines = [(cands[i]["status"], p) for i, p in enumerate(paths) if p is not None]
-    chosen, chosen_path = cands[sel], paths[sel]
+    cands = candidates(f, rec)
+    sel = selected(f, rec, cands)
+    paths = [_candidate_path(start[:3], c, f, i) for i, c in enumerate(cands)]
+    chosen_path = paths[sel]
     if chosen_path is None:
         raise InputError(f"{path}: malformed plan: the selected candidate #{sel} has no path")
-    theta_T = f.number(chosen.get("theta_T"), f"candidates[{sel}].theta_T")
-    peak = f.number(chosen.get("max_abs_kappa"), f"candidates[{sel}].max_abs_kappa")
-    sampled = f.table(rec, "path")
-    xy = tuple(f.array(sampled.get(k), f"path.{k}") for k in ("x", "y"))
-    if len(xy[0]) != len(xy[1]) or not 2 <= len(xy[0]) <= MAX_PATH_SAMPLES:
-        raise InputError(f"{path}: malformed plan: path.x and path.y must be lists of equal length, "
-                         f"2 to {MAX_PATH_SAMPLES} samples")
+    theta_T = f.angle(cands[sel].get("theta_T"), f"candidates[{sel}].theta_T")
+    peak, peak_dk = _check_selected(f, sel, chosen_path, cands[sel], start[3], target, theta_T, cons)
+    smp = chosen_path.sample(PATH_SPACING_MM)
     map_path = None
     if map_file:
         map_path = Path(map_file)
         if not map_path.is_absolute():
             map_path = (path.parent / map_path).resolve()
+    lines = [(cands[i]["status"], p) for i, p in enumerate(paths) if p is not None]
     return LoadedPlan(rec, chosen_path, *cons, map_path, sha, sidecar_sha, mm_per_px, target[:2], theta_T, peak,
-                      xy, lines)
+                      (smp.x, smp.y), lines, peak_dk)
 
 
-def _selected(sel, cands: list, path: Path) -> int:
-    """The index of the selected candidate: an int (not a bool) in range, naming a feasible one."""
-    if sel is None:
-        raise InputError(f"{path}: the plan has no selected path (no feasible candidate)")
-    if isinstance(sel, bool) or not isinstance(sel, int) or not 0 <= sel < len(cands):
-        raise InputError(f"{path}: malformed plan: 'selected' must be a candidate index 0..{len(cands) - 1}, "
-                         f"got {sel!r}")
-    status = cands[sel].get("status") if isinstance(cands[sel], dict) else None
-    if status != "feasible":
-        raise InputError(f"{path}: malformed plan: the selected candidate #{sel} is not feasible "
-                         f"(status {status!r})")
-    return sel
-
-
-def _candidate_path(pose, cand: dict, f: "_Fields", i: int) -> CurvaturePath | None:
-    """The candidate's path, None when it has no coefficients (a solve that did not converge)."""
+def _candidate_path(pose, cand: dict, f: Fields, i: int) -> CurvaturePath | None:
+    """The candidate's path, None when it has no coefficients (a solve that did not converge);
+    its arrival (theta_T, kappa_T) and order checked too (replanning reads every candidate's),
+    and its curvature finite on [0, S] (it is drawn)."""
+    f.angle(cand.get("theta_T"), f"candidates[{i}].theta_T")
+    f.number(cand.get("kappa_T"), f"candidates[{i}].kappa_T")
+    f.order(cand.get("order"), f"candidates[{i}].order")
     if cand.get("coeffs") is None:
         return None
-    coeffs = f.array(cand["coeffs"], f"candidates[{i}].coeffs")
-    if not 2 <= len(coeffs) <= MAX_PATH_COEFFS:
-        raise InputError(f"{f.path}: malformed plan: candidates[{i}].coeffs must have 2 to {MAX_PATH_COEFFS} "
-                         f"coefficients, got {len(coeffs)}")
-    length = f.number(cand.get("length"), f"candidates[{i}].length")
-    if not 0 < length <= MAX_PATH_LENGTH_MM:
-        raise InputError(f"{f.path}: malformed plan: candidates[{i}].length {length:g} mm is outside "
-                         f"(0, {MAX_PATH_LENGTH_MM:g}] mm (the path length limit)")
+    coeffs = f.array(cand["coeffs"], f"candidates[{i}].coeffs", (2, MAX_PATH_COEFFS))
+    length = f.length(cand.get("length"), f"candidates[{i}].length")
+    max_k, max_dk = exact_bounds(curvature_bounds_batch, coeffs[None], np.array([length]))
+    if not (np.isfinite(max_k[0]) and np.isfinite(max_dk[0])):
+        raise f.bad(f"candidates[{i}].coeffs", "a polynomial whose curvature is finite on [0, length]",
+                    cand["coeffs"])
     return CurvaturePath(pose, coeffs, length)
 
 
-@dataclass(frozen=True)
-class _Fields:
-    """Typed getters for plan.json fields; each error is one line naming the file and the field."""
-
-    path: Path
-
-    def _bad(self, where: str, what: str, value):
-        text = repr(value) if len(repr(value)) <= 40 else type(value).__name__
-        return InputError(f"{self.path}: malformed plan: {where} must be {what}, got {text}")
-
-    def number(self, value, where: str) -> float:
-        try:
-            return finite_float(value, where)
-        except InputError:
-            raise self._bad(where, "a finite number", value) from None
-
-    def table(self, rec: dict, key: str) -> dict:
-        value = rec.get(key)
-        if not isinstance(value, dict):
-            raise self._bad(f"'{key}'", "an object", value)
-        return value
-
-    def numbers(self, rec: dict, key: str, names) -> tuple[float, ...]:
-        table = self.table(rec, key)
-        return tuple(self.number(table.get(n), f"{key}.{n}") for n in names)
-
-    def string(self, rec: dict, where: str) -> str:
-        value = rec.get(where.split(".")[-1])
-        if not isinstance(value, str):
-            raise self._bad(where, "a string", value)
-        return value
-
-    def optional_str(self, rec: dict, where: str) -> str | None:
-        key = where.split(".")[-1]
-        if key not in rec:
-            raise self._bad(where, "present (a string or null; plan again with this version)", None)
-        return None if rec[key] is None else self.string(rec, where)
-
-    def array(self, value, where: str) -> np.ndarray:
-        if not isinstance(value, list):
-            raise self._bad(where, "a list of numbers", value)
-        return np.array([self.number(v, where) for v in value], float)
-
-    def candidate(self, cands: list, i: int) -> dict:
-        c = cands[i]
-        if not isinstance(c, dict) or c.get("status") not in STATUSES:
-            got = c.get("status") if isinstance(c, dict) else c
-            raise self._bad(f"candidates[{i}].status", f"one of {', '.join(STATUSES)}", got)
-        return c
+def _check_selected(f: Fields, sel: int, path: CurvaturePath, cand: dict, start_kappa: float, target, theta_T: float,
+                    cons) -> tuple[float, float]:
+    """The selected path's exact (max |kappa|, max |dkappa/ds|), checked against the plan's
+    constraints; its start curvature the start's, its end the target (position, the candidate's
+    arrival heading theta_T and curvature kappa_T)."""
+    max_k, max_dk = (float(v[0]) for v in exact_bounds(curvature_bounds_batch, np.asarray(path.coeffs)[None],
+                                                          np.array([path.length])))
+    check_bounds(f"{f.path}: the selected candidate #{sel}", max_k, max_dk, cons[0], cons[1],
+                 "the plan's constraints")
+    x, y, theta, kappa = path.end_state()
+    check_start_and_end(f, sel, [path.coeffs[0]], [start_kappa], math.hypot(x - target[0], y - target[1]))
+    if not (abs(wrap_angle(theta - theta_T)) <= END_HEADING_TOL_RAD and abs(kappa - cand["kappa_T"]) <= KAPPA_TOL):
+        raise InputError(f"{f.path}: the selected candidate #{sel} arrives at heading {theta:.6g} rad with curvature "
+                         f"{kappa:.6g} /mm, not at its theta_T {theta_T:g} rad and kappa_T {cand['kappa_T']:g} /mm; "
+                         f"plan again")
+    return max_k, max_dk

@@ -20,10 +20,11 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.fan import PlanResult
-from planner.io import finite_float, read_json
-from planner.limits import MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM
-from planner.path3d import CurvaturePath3D
-from planner.planfile import PATH_SPACING_MM, number_or_null
+from planner.fan3d import METHODS_3D
+from planner.path3d import CurvaturePath3D, check_frame, curvature_bounds_3d_batch
+from planner.planfile_common import (PATH_SPACING_MM, Fields, candidates, check_bounds, check_start_and_end,
+                                     check_target_kappa, constraints, exact_bounds, number_or_null, read_record,
+                                     selected, weights)
 from planner.probe import ProbeModel
 from planner.volume import RiskVolume
 
@@ -75,7 +76,8 @@ def plan3d_record(result: PlanResult, volume: RiskVolume, probe: ProbeModel, sce
 @dataclass(frozen=True)
 class LoadedPlan3D:
     """What a 3-D follower needs from plan3d.json, checked: the selected path, the target point
-    [mm], the limits and the volume it was planned in."""
+    [mm], the limits and the volume it was planned in, and the path's exact peak |kappa| [1/mm]
+    and |dkappa/ds| [1/mm^2] (from its polynomials)."""
 
     record: dict
     path: CurvaturePath3D
@@ -85,50 +87,58 @@ class LoadedPlan3D:
     clearance_mm: float
     volume_file: Path | None
     volume_sha256: str
+    peak_kappa: float = 0.0
+    peak_dkappa: float = 0.0
 
 
 def read_plan3d(path) -> LoadedPlan3D:
-    """Read and check a plan3d.json; InputError (one line, naming the field) for a missing, corrupt
-    or wrong-schema file, a missing or non-finite field, or a `selected` that is not the index of
-    a feasible candidate."""
+    """Read and check a plan3d.json as read_plan checks a plan.json (planner.planfile_common):
+    InputError (one line, naming the field) for a missing, corrupt or wrong-schema file, a
+    missing, null, non-finite or out-of-range field that the follower reads, a `selected` that is
+    not the index of a feasible candidate, or a selected path that is no longer what the plan
+    says (exact curvature bounds beyond the constraints, start curvature not the start's, end not
+    at the target)."""
     path = Path(path)
-    rec = read_json(path, "plan3d")
-    if not isinstance(rec, dict) or rec.get("schema") != SCHEMA:
-        found = rec.get("schema") if isinstance(rec, dict) else type(rec).__name__
-        raise InputError(f"{path}: not a 3-D plan (schema {found!r}, expected {SCHEMA!r})")
+    rec, f = read_record(path, SCHEMA)
+    start = f.table(rec, "start")
+    p0 = f.array(start.get("p"), "start.p", (3, 3))
+    R0 = _frame(f, start.get("R"))
+    kappa0 = f.array(start.get("kappa"), "start.kappa", (2, 2))
+    target_p = f.array(f.table(rec, "target").get("p"), "target.p", (3, 3))
+    target_kappa = f.array(rec["target"].get("kappa"), "target.kappa", (2, 2))
+    limits = constraints(f, rec)
+    check_target_kappa(f, float(np.hypot(*target_kappa)), limits[0])
+    weights(f, rec)
+    f.choice(rec, "method", METHODS_3D)
+    f.string(rec, "frame")
+    volume = f.table(rec, "volume")
+    file = f.optional_str(volume, "volume.file")
+    sha = f.string(volume, "volume.sha256")
+    cands = candidates(f, rec)
+    sel = selected(f, rec, cands)
+    chosen = cands[sel]
+    c1 = f.array(chosen.get("coeffs1"), f"candidates[{sel}].coeffs1")
+    c2 = f.array(chosen.get("coeffs2"), f"candidates[{sel}].coeffs2", (len(c1), len(c1)))
+    length = f.length(chosen.get("length"), f"candidates[{sel}].length")
+    plan_path = CurvaturePath3D(p0, R0, c1, c2, length)
+    max_k, max_dk = (float(v[0]) for v in exact_bounds(curvature_bounds_3d_batch, c1[None], c2[None],
+                                                          np.array([length])))
+    check_bounds(f"{path}: the selected candidate #{sel}", max_k, max_dk, limits[0], limits[1],
+                 "the plan's constraints")
+    end_p, _ = plan_path.end_state()
+    check_start_and_end(f, sel, [c1[0], c2[0]], kappa0, float(np.linalg.norm(end_p - target_p)))
+    volume_file = Path(file) if file else None
+    if volume_file is not None and not volume_file.is_absolute():
+        volume_file = path.parent / volume_file  # as plan.json's map: relative to the plan's folder
+    return LoadedPlan3D(rec, plan_path, target_p, *limits, volume_file, sha, max_k, max_dk)
+
+
+def _frame(f: Fields, value) -> np.ndarray:
+    """start.R: three rows of three finite numbers, orthonormal and right-handed (path3d.check_frame)."""
+    if not isinstance(value, list) or len(value) != 3:
+        raise f.bad("start.R", "3 rows of 3 numbers", value)
+    R = np.array([f.array(row, "start.R", (3, 3)) for row in value])
     try:
-        sel = rec["selected"]
-        if isinstance(sel, bool) or not isinstance(sel, int) or not 0 <= sel < len(rec["candidates"]):
-            raise InputError(f"{path}: 'selected' is {sel!r}, not the index of a candidate")
-        chosen = rec["candidates"][sel]
-        if chosen.get("status") != "feasible":
-            raise InputError(f"{path}: the selected candidate #{sel} is not feasible ({chosen.get('status')})")
-        c1, c2 = (np.array([finite_float(v, f"{path}: candidates[{sel}].{k}") for v in chosen[k]])
-                  for k in ("coeffs1", "coeffs2"))
-        if not 1 <= len(c1) <= MAX_PATH_COEFFS or len(c1) != len(c2):
-            raise InputError(f"{path}: candidates[{sel}] needs coeffs1 and coeffs2 of one length (1..{MAX_PATH_COEFFS})")
-        length = finite_float(chosen["length"], f"{path}: candidates[{sel}].length")
-        if not 0 < length <= MAX_PATH_LENGTH_MM:
-            raise InputError(f"{path}: candidates[{sel}].length {length:g} mm is not in (0, {MAX_PATH_LENGTH_MM:g}]")
-        start = rec["start"]
-        p0 = [finite_float(v, f"{path}: start.p") for v in start["p"]]
-        R0 = [[finite_float(v, f"{path}: start.R") for v in row] for row in start["R"]]
-        target = np.array([finite_float(v, f"{path}: target.p") for v in rec["target"]["p"]])
-        cons = rec["constraints"]
-        limits = [finite_float(cons[k], f"{path}: constraints.{k}") for k in ("kappa_max", "dkappa_max", "clearance_mm")]
-        volume = rec["volume"]
-        if not (limits[0] > 0 and limits[1] > 0 and limits[2] >= 0):
-            raise InputError(f"{path}: constraints kappa_max, dkappa_max must be > 0 and clearance_mm >= 0, got {limits}")
-    except (KeyError, TypeError, IndexError, AttributeError) as exc:
-        raise InputError(f"{path}: malformed 3-D plan ({type(exc).__name__}: {exc})") from None
-    if len(target) != 3:
-        raise InputError(f"{path}: target.p needs 3 numbers")
-    plan_path = CurvaturePath3D(p0, R0, c1, c2, length)  # checks p0 and R0 (InputError)
-    if any(v <= 0 for v in limits):
-        raise InputError(f"{path}: constraints kappa_max, dkappa_max and clearance_mm must be positive, got {limits}")
-    if not isinstance(volume.get("sha256"), str):
-        raise InputError(f"{path}: volume.sha256 is missing")
-    file = Path(volume["file"]) if volume.get("file") else None
-    if file is not None and not file.is_absolute():
-        file = path.parent / file  # as plan.json's map: relative to the plan's folder
-    return LoadedPlan3D(rec, plan_path, target, *limits, file, volume["sha256"])
+        return check_frame(R)
+    except InputError as exc:
+        raise InputError(f"{f.path}: malformed plan: start.R: {exc}") from None

@@ -16,7 +16,7 @@ from dataclasses import dataclass, fields, replace
 from planner.bundled import DEFAULT_PROBE, resolve_scenario
 from planner.cspace import ClearanceField, build_clearance_field
 from planner.errors import InputError
-from planner.io import as_path, short_repr
+from planner.io import as_path, check_weights, short_repr
 from planner.limits import MAX_ANGLE_RAD, MAX_BATCH_CANDIDATES
 from planner.fan import PlanQuery, PlanResult, plan_fan, plan_fans
 from planner.names import METHODS, OPTIMIZERS
@@ -176,8 +176,7 @@ def check_common(q, probe: ProbeModel, field_clearance_mm: float) -> None:
     against the probe's, and the clearance of the workspace's field."""
     if not MAX_ORDERS[0] <= q.max_order <= MAX_ORDERS[1]:
         raise InputError(f"max_order must be between {MAX_ORDERS[0]} and {MAX_ORDERS[1]}, got {q.max_order}")
-    if any(w < 0 for w in q.weights) or abs(sum(q.weights) - 1) > 1e-9:
-        raise InputError(f"weights must be >= 0 and sum to 1, got {q.weights}")
+    check_weights(q.weights)
     check_limits(q, probe)
     if q.clearance_mm != field_clearance_mm:
         raise InputError(f"the query's clearance {q.clearance_mm:g} mm differs from the workspace's "

@@ -316,6 +316,24 @@ def _edit(plan, path, value):
         node[last] = value
 
 
+def test_simulate_refuses_a_plan_whose_start_is_off_the_map(small_plan, tmp_path, capsys):
+    plan = json.loads(small_plan.read_text())
+    for key, v in (("start", -150.0), ("target", -150.0)):  # the whole plan moved: its path still ends at the target
+        plan[key]["x"] += v
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    line = cli_error(capsys, "simulate", "--plan", tmp_path / "p.json", "--out", tmp_path / "o")
+    assert "start (-40, 168) mm is off the map" in line and not (tmp_path / "o").exists()
+
+
+def test_simulate_refuses_a_plan_beyond_the_probe_that_follows_it(small_plan, tmp_path, capsys):
+    from planner.bundled import DEFAULT_PROBE
+
+    probe = tmp_path / "probe.toml"
+    probe.write_text(DEFAULT_PROBE.read_text().replace("dkappa_max_per_mm2 = 0.001", "dkappa_max_per_mm2 = 1e-5"))
+    line = cli_error(capsys, "simulate", "--plan", small_plan, "--probe", probe, "--out", tmp_path / "o")
+    assert "the selected path bends beyond the limits of the probe 'STING 4 mm': max |dkappa/ds|" in line
+
+
 def _colliding_index(plan):
     return next(i for i, c in enumerate(plan["candidates"]) if c["status"] != "feasible")
 
@@ -339,12 +357,27 @@ def _colliding_index(plan):
     (["candidates", "selected", "length"], 1e6, "the path length limit"),
     (["candidates", "selected", "length"], None, "length must be a finite number"),
     (["candidates", "selected", "theta_T"], None, "theta_T must be a finite number"),
-    (["candidates", "selected", "max_abs_kappa"], ..., "max_abs_kappa must be a finite number"),
     (["candidates", "colliding", "status"], "bogus", "status must be one of"),
-    (["path"], None, "'path' must be an object"),
-    (["path", "x"], [1.0], "path.x and path.y must be lists of equal length"),
-    (["path", "x"], [1.0] * 200_000, "path.x and path.y must be lists of equal length"),
     (["candidates"], [{"status": "collision", "coeffs": None}] * 10_001, "beyond the limit of 10000"),
+    (["candidates", "colliding", "theta_T"], None, "theta_T must be a finite number"),  # replanning reads them all
+    (["candidates", "colliding", "order"], 10**4, "order must be null or an integer from 1 to 9"),
+    (["candidates", "colliding", "coeffs", -1], 1e300, "coeffs must be a polynomial whose curvature is finite"),
+    (["weights"], "x", "'weights' must be an object"),
+    (["weights", "alpha"], "x", "weights.alpha must be a finite number"),
+    (["weights", "alpha"], 2.0, "weights must be >= 0 and sum to 1"),
+    (["method"], "magic", "method must be one of sting, paper"),
+    (["optimizer"], None, "optimizer must be one of batched, slsqp"),
+    (["frame"], float("nan"), "frame must be a string"),  # sim.json copies it
+    (["start", "theta"], 1e300, "start.theta must be a heading within"),
+    (["constraints", "kappa_max"], 1e300, "constraints.kappa_max must be positive, at most 1,"),
+    (["constraints", "clearance_mm"], 1e300, "constraints.clearance_mm must be positive, at most 30"),
+    (["candidates", "selected", "coeffs", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+ /mm > 0.0065 /mm .exact, from its coefficients"),
+    (["candidates", "selected", "coeffs", -1], 1e300, "coeffs must be a polynomial whose curvature is finite"),
+    (["target", "x"], 121.01, "ends 0.01 mm from the recorded target .more than 0.001 mm."),
+    (["candidates", "selected", "coeffs", 0], 1e-3, "starts with curvature .0.001. /mm, not the recorded start's"),
+    (["target", "x"], 130.0, "ends 9"),
+    (["candidates", "selected", "theta_T"], 0.0, "arrives at heading"),
+    (["candidates", "selected", "kappa_T"], 1e-3, "kappa_T 0.001 /mm; plan again"),
 ])
 def test_hand_edited_plans_are_refused_in_one_line(small_plan, tmp_path, path, value, words):
     from planner.planfile import read_plan

@@ -196,3 +196,17 @@ def test_bad_paths_raise_one_line_input_errors(change, words):
     with pytest.raises(InputError) as err:
         CurvaturePath3D(**args)
     assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_frame_with_a_huge_entry_is_refused_without_an_overflow_warning():
+    import warnings
+
+    from planner.errors import InputError
+    from planner.path3d import check_frame
+
+    R = np.eye(3)
+    R[0, 1] = 1e300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match="an entry 1e.300 beyond .-1"):
+            check_frame(R)

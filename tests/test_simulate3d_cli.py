@@ -83,10 +83,19 @@ def test_simulate3d_names_the_option_and_its_value_in_one_line(demo, tmp_path, c
     assert not (tmp_path / "o").exists()
 
 
+def _translate(record, offset):
+    """Move a plan3d record's start and target together by `offset` [mm] (its path still ends at the target)."""
+    for key in ("start", "target"):
+        record[key]["p"] = [a + b for a, b in zip(record[key]["p"], offset)]
+
+
 @pytest.mark.parametrize("edit, message", [
-    (lambda r: r["start"].__setitem__("p", [500.0, 0.0, 0.0]), "start.p .* is outside the volume"),
-    (lambda r: r["target"].__setitem__("p", [0.0, 900.0, 0.0]), "target.p .* is outside the volume"),
-    (lambda r: r["constraints"].__setitem__("kappa_max", -1.0), "kappa_max, dkappa_max must be > 0"),
+    (lambda r: _translate(r, [500.0, 0.0, 0.0]), "start.p .* is outside the volume"),  # the whole plan moved
+    (lambda r: _translate(r, [50.0, 0.0, 0.0]), "target.p .* is outside the volume"),
+    (lambda r: r["constraints"].__setitem__("kappa_max", -1.0), "constraints.kappa_max must be positive"),
+    (lambda r: r.__setitem__("volume", "x.nii.gz"), "'volume' must be an object, got 'x.nii.gz'"),
+    (lambda r: r.__setitem__("volume", ["x.nii.gz"]), "'volume' must be an object"),
+    (lambda r: r.__setitem__("volume", {"file": 5}), "volume.file must be a string, got 5"),
 ])
 def test_a_hand_edited_plan3d_outside_the_volume_or_with_negative_limits_is_refused(demo, tmp_path, capsys,
                                                                                    edit, message):
@@ -122,3 +131,77 @@ def test_ctrl_c_during_a_long_3d_run_exits_130_at_once_and_writes_nothing(demo, 
                                                   "--out", tmp_path / "o"], settle_s=5.0)
     assert code == 130 and stderr.strip() == "sting-sim: interrupted", stderr
     assert latency < 5.0 and not (tmp_path / "o").exists()
+
+
+def _edited_plan3d(demo, tmp_path, path, value):
+    """demo's plan3d.json with the field at `path` (keys and indices; "selected" for the selected
+    candidate's index, "other" for another's) set to `value` (... deletes it)."""
+    record = json.loads((demo / "plan3d.json").read_text())
+    other = next(i for i in range(len(record["candidates"])) if i != record["selected"])
+    path = [{"selected": record["selected"], "other": other}.get(p, p) if i else p for i, p in enumerate(path)]
+    node = record
+    for key in path[:-1]:
+        node = node[key]
+    if value is ...:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value(node[path[-1]]) if callable(value) else value
+    (tmp_path / "edited.json").write_text(json.dumps(record))
+    return tmp_path / "edited.json"
+
+
+@pytest.mark.parametrize("path, value, words", [
+    (["volume", "file"], ..., "volume.file must be present"),
+    (["volume", "sha256"], None, "volume.sha256 must be a string"),
+    (["start"], None, "'start' must be an object"),
+    (["start", "p"], [1.0, 2.0], "start.p must be a list of 3 numbers"),
+    (["start", "p", 0], "1", "start.p must be a finite number"),
+    (["start", "R"], [[1.0, 0.0, 0.0]], "start.R must be 3 rows of 3 numbers"),
+    (["start", "R", 0, 0], 2.0, "start.R: start frame R0 must be orthonormal"),
+    (["start", "kappa"], "x", "start.kappa must be a list of 2 numbers"),
+    (["target", "p"], None, "target.p must be a list of 3 numbers"),
+    (["target", "kappa"], [float("nan"), 0.0], "target.kappa must be a finite number"),
+    (["constraints", "dkappa_max"], float("inf"), "constraints.dkappa_max must be a finite number"),
+    (["constraints", "clearance_mm"], 0.0, "constraints.clearance_mm must be positive"),
+    (["weights"], [0.4, 0.4, 0.2], "'weights' must be an object"),
+    (["method"], "paper", "method must be one of sting, cubic"),
+    (["frame"], None, "frame must be a string"),
+    (["selected"], True, "'selected' must be a candidate index"),
+    (["selected"], 10**6, "'selected' must be a candidate index"),
+    (["candidates"], {}, "'candidates' must be a non-empty list"),
+    (["candidates", "other", "status"], "bogus", "candidates.*status must be one of"),
+    (["candidates", "selected", "coeffs1"], None, "coeffs1 must be a list of 1 to 10 numbers"),
+    (["candidates", "selected", "coeffs2"], [0.0], "coeffs2 must be a list of 8 numbers"),
+    (["candidates", "selected", "coeffs1", 2], "x", "coeffs1 must be a finite number"),
+    (["candidates", "selected", "length"], 1e6, "the path length limit"),
+    (["candidates", "selected", "coeffs1", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+e\\+23 /mm"),
+    (["candidates", "selected", "coeffs2", -1], 1e300, "bends beyond the plan's constraints: max .kappa. (inf|nan) /mm"),
+    (["candidates", "selected", "coeffs1", 0], 1e-3, "starts with curvature .0.001, 0.0. /mm, not the recorded start's"),
+    (["target", "p", 0], lambda x: x + 0.01, "ends 0.01 mm from the recorded target"),
+])
+def test_every_field_of_a_hand_edited_plan3d_is_checked_in_one_line(demo, tmp_path, path, value, words):
+    """The 2-D reader's rules (planner.planfile_common), the selected path's exact bounds, start
+    curvature and end included: a 1e10 high-order term was simulated, a volume that was not an
+    object was a traceback."""
+    import warnings
+
+    from planner.errors import InputError
+    from planner.planfile3d import read_plan3d
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match=words) as info:
+            read_plan3d(_edited_plan3d(demo, tmp_path, path, value))
+    assert "\n" not in str(info.value)
+
+
+def test_simulate3d_refuses_a_plan_beyond_the_probe_that_follows_it(demo, tmp_path, capsys):
+    from planner.bundled import DEFAULT_PROBE
+
+    probe = tmp_path / "probe.toml"
+    probe.write_text(DEFAULT_PROBE.read_text().replace("kappa_max_per_mm = 0.01", "kappa_max_per_mm = 0.005"))
+    assert main(["simulate3d", "--plan", str(demo / "plan3d.json"), "--probe", str(probe),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "the selected path bends beyond the limits of the probe 'STING 4 mm': max |kappa| 0.0064" in err
+    assert err.count("\n") == 1 and not (tmp_path / "o").exists()

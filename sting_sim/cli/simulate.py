@@ -17,6 +17,7 @@ from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA,
                             check_at_most)
 from planner.planfile import LoadedPlan, read_plan
+from planner.planfile_common import check_bounds
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_replanning, check_seed, parse_floats
@@ -115,7 +116,8 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
 
 
 def load_plan_and_map(plan_path):
-    """The checked plan and its map, refused if the map's PNG or sidecar changed since planning."""
+    """The checked plan and its map, refused if the map's PNG or sidecar changed since planning
+    or the plan's start or target is off the map (a hand-edited plan)."""
     plan = read_plan(plan_path)
     if plan.map_file is None:
         raise InputError(f"{plan_path}: the plan names no map file")
@@ -125,7 +127,17 @@ def load_plan_and_map(plan_path):
     if riskmap.sidecar_sha256() != plan.map_sidecar_sha256 or riskmap.mm_per_px != plan.map_mm_per_px:
         raise InputError(f"{plan.map_file.with_suffix('.toml')}: the map's sidecar has changed since it was "
                          f"planned on (mm_per_px {plan.map_mm_per_px:g} then, {riskmap.mm_per_px:g} now); plan again")
+    for name, (x, y) in (("start", plan.path.start[:2]), ("target", plan.target)):
+        if not riskmap.grid.contains(x, y):
+            raise InputError(f"{plan_path}: {name} ({x:g}, {y:g}) mm is off the map")
     return plan, riskmap
+
+
+def check_plan_within_probe(plan_path, plan, probe: ProbeModel) -> None:
+    """InputError unless the selected path of a 2-D or 3-D plan (its exact peak |kappa| and
+    |dkappa/ds|) is within the limits of the probe that is to follow it."""
+    check_bounds(f"{plan_path}: the selected path", plan.peak_kappa, plan.peak_dkappa, probe.kappa_max_per_mm,
+                 probe.dkappa_max_per_mm2, f"the limits of the probe {probe.name!r}")
 
 
 def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: ProbeModel,
@@ -199,6 +211,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     from sting_sim.replanning import make_setup, query_from_plan
 
     plan, riskmap = load_plan_and_map(plan_path)
+    check_plan_within_probe(plan_path, plan, probe)
     warn_if_untrackable(plan, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     check_shifted_target(plan, riskmap, field_, replanning.shift_mm)

@@ -18,7 +18,8 @@ from planner.planfile3d import LoadedPlan3D, read_plan3d
 from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
 from sting_sim.cli.args import parse_floats
-from sting_sim.cli.simulate import NOT_PASSED_EXIT, check_disturbances, print_metrics, run_config_from_args
+from sting_sim.cli.simulate import (NOT_PASSED_EXIT, check_disturbances, check_plan_within_probe, print_metrics,
+                                    run_config_from_args)
 from sting_sim.diagram import Disturbances3D
 from sting_sim.run import RunConfig
 from sting_sim.run3d import SimLog3D, follow_path3d
@@ -87,6 +88,7 @@ def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbanc
     from planner.cspace3d import build_clearance_field_3d
 
     plan, volume = load_plan_and_volume(plan_path)
+    check_plan_within_probe(plan_path, plan, probe)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
     with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
         reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p)

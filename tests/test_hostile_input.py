@@ -334,6 +334,34 @@ def test_simulate_refuses_a_plan_beyond_the_probe_that_follows_it(small_plan, tm
     assert "the selected path bends beyond the limits of the probe 'STING 4 mm': max |dkappa/ds|" in line
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "2"], "--observe-every: only on-line replanning uses them; add --replan-every MM"),
+    (["--target-sigma", "0.1", "--replan-start", "tip"], "--target-sigma, --replan-start: only on-line replanning"),
+])
+def test_imaging_options_without_replanning_are_refused_not_ignored(small_plan, tmp_path, capsys, args, words):
+    line = cli_error(capsys, "simulate", "--plan", small_plan, *args, "--out", tmp_path / "o")
+    assert words in line
+    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, *args, "--out", tmp_path / "o")
+    assert "add an arm with --replan-every MM" in line
+
+
+@pytest.mark.parametrize("start, words", [
+    ("0,0,0,1e300", "curvatures must lie within +-1 /mm"),
+    ("0,0,1e5,0", "headings must lie within +-100 rad"),
+])
+def test_a_spiral_posture_bending_or_turning_beyond_reason_is_refused_without_warnings(capsys, start, words):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 1e300 /mm overflowed the solver
+        assert words in cli_error(capsys, "spiral", "--start", start, "--goal", "100,10,0,0")
+
+
+def test_spiral_out_without_batch_is_refused_not_ignored(tmp_path, capsys):
+    line = cli_error(capsys, "spiral", "--start", "0,0,0,0", "--goal", "100,10,0,0", "--out", tmp_path / "s.json")
+    assert "--out is for --batch" in line and not (tmp_path / "s.json").exists()
+
+
 def _colliding_index(plan):
     return next(i for i, c in enumerate(plan["candidates"]) if c["status"] != "feasible")
 

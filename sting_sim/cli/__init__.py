@@ -70,6 +70,8 @@ def _cmd_spiral(args) -> int:
         return spiral_cmd.run_batch(Path(args.batch), Path(args.out) if args.out else None)
     if not (args.start and args.goal):
         raise InputError("spiral needs --start and --goal, or --batch FILE")
+    if args.out:
+        raise InputError("--out is for --batch; a single spiral is printed (--json for JSON)")
     start = parse_floats(args.start, 4, "--start")
     goal = parse_floats(args.goal, 4, "--goal")
     return spiral_cmd.run_single(start, goal, args.json)
@@ -203,11 +205,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replan-every", type=float, default=0.0, metavar="MM",
                    help="replan on line every MM of insertion, and at once when the predicted end error exceeds "
                         "the control-error budget (default 0: the pre-operative plan)")
-    p.add_argument("--observe-every", type=float, default=5.0, metavar="MM",
+    p.add_argument("--observe-every", type=float, metavar="MM",
                    help="intra-operative imaging of the target every MM of insertion (default 5)")
-    p.add_argument("--target-sigma", type=float, default=0.3, metavar="MM",
+    p.add_argument("--target-sigma", type=float, metavar="MM",
                    help="imaging noise std per axis [mm] (default 0.3, ultrasound-like)")
-    p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
+    p.add_argument("--replan-start", choices=("tip", "reference"),
                    help="a replanned path branches off the current path at the tip's progress, keeping the error "
                         "integral (default), or starts at the tracked tip")
     p.set_defaults(func=_deferred("simulate", "run_simulate"))

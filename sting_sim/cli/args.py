@@ -73,3 +73,13 @@ def check_replanning(every_mm, observe_every_mm: float, sigma_mm: float, speed_m
             raise InputError(f"{name} {v:g} mm is finer than the {step:g} mm inserted in one controller period "
                              f"({speed_mm_s:g} mm/s x {period_s:g} s): images and replans are taken at most "
                              f"once a period")
+
+
+IMAGING_OPTIONS = (("--observe-every", "observe_every"), ("--target-sigma", "target_sigma"),
+                   ("--replan-start", "replan_start"))
+
+
+def idle_imaging_options(args, replanning: bool) -> list[str]:
+    """The options of on-line replanning's imaging and branching (IMAGING_OPTIONS) that `args`
+    gives (not None) although no run replans on line: they would do nothing."""
+    return [] if replanning else [option for option, name in IMAGING_OPTIONS if getattr(args, name, None) is not None]

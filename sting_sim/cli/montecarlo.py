@@ -16,10 +16,11 @@ from planner.errors import InputError
 from planner.io import atomic_write_bytes, atomic_write_json, check_output_dir, output_batch
 from planner.limits import MAX_JOBS, MAX_RUNS, check_at_most
 from planner.bundled import resolve_scenario
+from planner.replan import TargetImaging
 from planner.workspace import Workspace, plan
 from planner.workspace3d import Workspace3D
 from sting_sim import montecarlo as mc
-from sting_sim.cli.args import check_replanning, check_seed
+from sting_sim.cli.args import check_replanning, check_seed, idle_imaging_options
 from sting_sim.signals import sigint_deferred
 
 from sting_sim.cli import INTERRUPTED_EXIT
@@ -48,11 +49,14 @@ def _check_args(args) -> list[str]:
 def replan_arms(args, speed_mm_s: float, period_s: float = DEFAULT_PERIOD_S) -> tuple[list[float], float, float]:
     """The --replan-every values (default [0]: the pre-operative plan), --observe-every and
     --target-sigma [mm], checked as simulate checks them (check_replanning) for runs at
-    `speed_mm_s` and `period_s`."""
+    `speed_mm_s` and `period_s`, and refused when no arm replans on line (they would do nothing)."""
     everies = [0.0] if not getattr(args, "replan_every", None) else args.replan_every
-    observe = 5.0 if getattr(args, "observe_every", None) is None else args.observe_every
-    sigma = 0.3 if getattr(args, "target_sigma", None) is None else args.target_sigma
+    observe = TargetImaging.every_mm if getattr(args, "observe_every", None) is None else args.observe_every
+    sigma = TargetImaging.sigma_mm if getattr(args, "target_sigma", None) is None else args.target_sigma
     check_replanning(everies, observe, sigma, speed_mm_s, period_s)
+    idle = idle_imaging_options(args, any(everies))
+    if idle:
+        raise InputError(f"{', '.join(idle)}: only on-line replanning uses them; add an arm with --replan-every MM")
     return list(dict.fromkeys(float(e) for e in everies)), float(observe), float(sigma)
 
 
@@ -88,11 +92,8 @@ def prepare(args):
 def _refuse_replanning_options_3d(args) -> None:
     """InputError for the options of on-line replanning, which a 3-D study does not have yet."""
     given = [option for option, value in (("--oracle-preop", getattr(args, "oracle_preop", False)),
-                                          ("--replan-every", any(getattr(args, "replan_every", None) or ())),
-                                          ("--observe-every", getattr(args, "observe_every", None) is not None),
-                                          ("--target-sigma", getattr(args, "target_sigma", None) is not None),
-                                          ("--replan-start", getattr(args, "replan_start", None) is not None))
-             if value]
+                                          ("--replan-every", any(getattr(args, "replan_every", None) or ())))
+             if value] + idle_imaging_options(args, False)
     if given:
         raise InputError(f"{args.scenario} is a 3-D scenario: its study follows the pre-operative plan "
                          f"({', '.join(given)}: on-line replanning is 2-D only)")

@@ -20,7 +20,7 @@ from planner.planfile import LoadedPlan, read_plan
 from planner.planfile_common import check_bounds
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
-from sting_sim.cli.args import check_replanning, check_seed, parse_floats
+from sting_sim.cli.args import check_replanning, check_seed, idle_imaging_options, parse_floats
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, check_speed, simulate
@@ -82,11 +82,22 @@ class ReplanOptions:
 
 
 def replan_options_from_args(args, config: RunConfig) -> ReplanOptions:
-    """Validated replanning options (check_replanning), for a run at `config`'s speed and period."""
+    """Validated replanning options (check_replanning), for a run at `config`'s speed and period;
+    the imaging options are refused without --replan-every (they would do nothing)."""
     shift = (0.0, 0.0) if args.target_shift is None else parse_floats(args.target_shift, 2, "--target-shift")
-    check_replanning([args.replan_every], args.observe_every, args.target_sigma, config.speed, config.period_s)
-    return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma,
-                         getattr(args, "replan_start", "reference"))
+    default = ReplanOptions()
+    options = ReplanOptions(shift, args.replan_every, _given(args, "observe_every", default.observe_every_mm),
+                            _given(args, "target_sigma", default.sigma_mm), _given(args, "replan_start", default.start_from))
+    check_replanning([options.every_mm], options.observe_every_mm, options.sigma_mm, config.speed, config.period_s)
+    idle = idle_imaging_options(args, options.every_mm != 0)
+    if idle:
+        raise InputError(f"{', '.join(idle)}: only on-line replanning uses them; add --replan-every MM")
+    return options
+
+
+def _given(args, name: str, default):
+    value = getattr(args, name, None)
+    return default if value is None else value
 
 
 def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceField, shift) -> None:

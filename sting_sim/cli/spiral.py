@@ -8,7 +8,7 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.io import atomic_write_bytes, check_output_file, finite_float, read_json
-from planner.limits import MAX_BATCH_ENTRIES, MAX_COORDINATE_MM
+from planner.limits import MAX_ANGLE_RAD, MAX_BATCH_ENTRIES, MAX_COORDINATE_MM, MAX_PROBE_KAPPA_PER_MM
 from planner.spiral import MESSAGES, SpiralBatch, SpiralResult, solve_cubic, solve_cubic_arrays
 from sting_sim.cli.args import finite_or_none
 
@@ -54,9 +54,15 @@ def records_json(records: list) -> str:
 
 
 def check_scale(start, goal, where: str = "") -> None:
-    """InputError unless both positions lie within MAX_COORDINATE_MM of the origin."""
+    """InputError unless both postures (x, y, theta, kappa) have their positions within
+    MAX_COORDINATE_MM of the origin, their headings within MAX_ANGLE_RAD and their curvatures
+    within MAX_PROBE_KAPPA_PER_MM (1e300 /mm overflowed the solver, with warnings)."""
     if max(abs(v) for v in (*start[:2], *goal[:2])) > MAX_COORDINATE_MM:
         raise InputError(f"{where}positions must lie within {MAX_COORDINATE_MM:g} mm of the origin (the limit)")
+    if max(abs(start[2]), abs(goal[2])) > MAX_ANGLE_RAD:
+        raise InputError(f"{where}headings must lie within +-{MAX_ANGLE_RAD:g} rad (the limit)")
+    if max(abs(start[3]), abs(goal[3])) > MAX_PROBE_KAPPA_PER_MM:
+        raise InputError(f"{where}curvatures must lie within +-{MAX_PROBE_KAPPA_PER_MM:g} /mm (the limit: a 1 mm radius)")
 
 
 def run_single(start, goal, as_json: bool) -> int:

@@ -136,8 +136,10 @@ def short_repr(value) -> str:
 
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write `data` to `path` through a temporary file in the same folder and a rename;
-    InputError 'cannot write PATH: reason' when the OS refuses (disk full, permissions)."""
+    InputError 'cannot write PATH: reason' when the OS refuses (disk full, permissions), or when
+    `path` is a device, a pipe or a socket (the rename would put a file in its place)."""
     path = Path(path)
+    _refuse_special(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -188,11 +190,21 @@ def check_output_dir(path, what: str = "--out") -> None:
 
 
 def check_output_file(path, what: str = "--out") -> None:
-    """InputError unless a file can be written at `path` (not a folder, its folder writable)."""
+    """InputError unless a file can be written at `path` (not a folder, nor a device, a pipe or a
+    socket, its folder writable)."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{what} {path} is a folder, not a file")
+    _refuse_special(path, what)
     check_output_dir(path.parent, what=f"{what} {path}: folder")
+
+
+def _refuse_special(path: Path, what: str = "cannot write") -> None:
+    """InputError when `path` exists and is neither a regular file nor a folder (/dev/null, a
+    FIFO): a file written there by a rename would replace it."""
+    if path.exists() and not (path.is_file() or path.is_dir()):
+        raise InputError(f"{what} {path}: not a regular file (a device, a pipe or a socket), which writing "
+                         f"would replace")
 
 
 @dataclass(frozen=True)
@@ -241,11 +253,14 @@ def _missing_parents(path: Path) -> list[Path]:
 
 
 def _commit(tmp: Path, out_dir: Path) -> None:
+    files = sorted(tmp.iterdir())
+    for f in files:  # before any is moved: all or none
+        _refuse_special(out_dir / f.name)
     signal_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         with open(out_dir / LOCK_NAME, "a") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            for f in sorted(tmp.iterdir()):
+            for f in files:
                 os.replace(f, out_dir / f.name)
     except OSError as exc:
         raise InputError(f"cannot write {out_dir}: {exc.strerror or exc}") from None

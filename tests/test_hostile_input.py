@@ -566,6 +566,20 @@ def test_a_full_disk_at_write_time_is_one_line(tmp_path, monkeypatch):
 
 # --- messages --------------------------------------------------------------------------------
 
+def test_an_output_over_a_pipe_or_device_is_refused_and_leaves_it_in_place(tmp_path, capsys):
+    """`spiral --batch B --out /dev/null` renamed a regular file over the device."""
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "in.json").write_text('[{"start": [0, 0, 0, 0], "goal": [100, 10, 0, 0]}]')
+    line = cli_error(capsys, "spiral", "--batch", tmp_path / "in.json", "--out", tmp_path / "fifo")
+    assert "not a regular file (a device, a pipe or a socket)" in line
+    (tmp_path / "o").mkdir()
+    os.mkfifo(tmp_path / "o" / "plan.png")
+    line = cli_error(capsys, "plan", "--scenario", SCENARIO, "--theta-range=-1.63:-1.57:4", "--out", tmp_path / "o")
+    assert "plan.png: not a regular file" in line
+    assert (tmp_path / "fifo").is_fifo() and (tmp_path / "o" / "plan.png").is_fifo()
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["plan.png"]  # plan.json not moved in either
+
+
 def test_an_empty_file_name_is_refused(tmp_path):
     proc = run_cli("plan", "--scenario", SCENARIO, "--out", "")
     assert_one_line_error(proc, "invalid path value: ''")

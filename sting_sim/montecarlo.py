@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, fields, replace
 from functools import lru_cache
@@ -24,7 +25,8 @@ from threadpoolctl import threadpool_limits
 
 from planner.errors import InputError
 from planner.io import finite_float
-from planner.limits import MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
+from planner.limits import (MAX_DELAY_S, MAX_GAIN_ERROR_STD, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM,
+                            MAX_TARGET_SHIFT_MM, check_at_most, check_registration)
 from planner.scenario import Scenario
 from sting_sim.signals import sigint_deferred
 
@@ -66,8 +68,11 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
             raise InputError(f"montecarlo.{key} is a spread and must be >= 0, got {v}")
     for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
                              ("noise_deg", MAX_NOISE_DEG, "deg"),
-                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm")):
+                             ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm"),
+                             ("gain_error_std", MAX_GAIN_ERROR_STD, ""), ("target_shift_mm", MAX_TARGET_SHIFT_MM, "mm")):
         check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
+    check_registration(values.get("registration_mm", 0.0), math.radians(values.get("registration_deg", 0.0)),
+                       ("montecarlo.registration_mm", "montecarlo.registration_deg"))
     return Spreads(**values)
 
 
@@ -343,8 +348,9 @@ def execute(tasks: list[Task], jobs: int, scheduler: str | None, progress,
             stop: threading.Event | None = None) -> tuple[list[dict], bool]:
     """Run the tasks (in process, in `jobs` processes, or on a Dask scheduler); returns the
     finished rows sorted by (controller, run) and whether Ctrl-C (or a dead worker) stopped it
-    early. Ctrl-C is noticed after a run finishes, never inside one: pass the Event of an
-    enclosing sigint_deferred() as `stop`, or one is installed here."""
+    early. Ctrl-C is never raised inside Drake: in process it ends the run under way at its next
+    step (sting_sim.run.advance), worker processes are terminated, a Dask study's runs cancelled;
+    pass the Event of an enclosing sigint_deferred() as `stop`, or one is installed here."""
     rows: list[dict] = []
     with contextlib.nullcontext(stop) if stop is not None else sigint_deferred() as stop:
         try:
@@ -376,18 +382,33 @@ def _collect(results, rows, progress, stop):
 
 def _execute_processes(tasks, jobs, rows, progress, stop):
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
     futures = [pool.submit(run_task, t) for t in tasks]
     try:
-        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+        _collect(_as_finished(futures, stop), rows, progress, stop)
     except KeyboardInterrupt:  # stop the runs under way and queued now, rather than at exit
         for process in list(pool._processes.values()):  # (no public API before Python 3.14)
             process.terminate()
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _as_finished(futures, stop: threading.Event, poll_s: float = 0.1):
+    """The futures' results as they finish; KeyboardInterrupt within `poll_s` [s] of Ctrl-C setting
+    `stop`, without waiting for a run to finish (the parent's Ctrl-C only sets the flag, and a
+    blocking wait would resume after it)."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=poll_s, return_when=FIRST_COMPLETED)
+        for fut in done:
+            yield fut.result()
+        if stop.is_set():
+            raise KeyboardInterrupt
 
 
 def connect(scheduler: str):
@@ -410,12 +431,23 @@ def _execute_dask(tasks, scheduler, rows, progress, stop):
     client = connect(scheduler)
     futures = client.map(run_task, tasks, pure=False)
     try:
-        _collect((fut.result() for fut in as_completed(futures)), rows, progress, stop)
+        _collect(_dask_finished(as_completed(futures), stop), rows, progress, stop)
     except KeyboardInterrupt:
         client.cancel(futures)
         raise
     finally:
         client.close()
+
+
+def _dask_finished(finished, stop: threading.Event, poll_s: float = 0.1):
+    """The results of a distributed.as_completed as they finish; KeyboardInterrupt within `poll_s`
+    [s] of Ctrl-C setting `stop` (its own iteration waits for the next result)."""
+    while not finished.is_empty():
+        for fut in finished.next_batch(block=False):
+            yield fut.result()
+        if stop.is_set():
+            raise KeyboardInterrupt
+        time.sleep(poll_s)
 
 
 def make_tasks(scenario: Scenario, spreads: Spreads, chosen, runs: int, seed: int, controllers,

@@ -191,6 +191,117 @@ def test_spiral_beyond_a_kilometre_is_refused_without_warnings():
     assert_one_line_error(proc, "within 1e+06 mm of the origin")
 
 
+def cli_error(capsys, *args) -> str:
+    """Run `sting-sim ARGS` in process: it must return 2 with one stderr line `sting-sim: error: ...`
+    and no traceback; returns that line."""
+    from sting_sim.cli import main
+
+    code = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("sting-sim: error: "), err
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "1e-6"], "--observe-every 1e-06 mm is finer than the 0.05 mm inserted in one controller "
+                                  "period (1 mm/s x 0.05 s)"),
+    (["--observe-every", "1e-300"], "--observe-every 1e-300 mm is finer than the 0.05 mm"),
+    (["--observe-every", "0.2", "--speed", "5"], "--observe-every 0.2 mm is finer than the 0.25 mm"),
+    (["--replan-every", "5e-324"], "--replan-every 4.94066e-324 mm is finer than the 0.05 mm"),
+    (["--target-sigma", "1e300"], "--target-sigma 1e+300 mm is beyond the limit of 10 mm"),
+])
+def test_imaging_or_replanning_finer_than_a_controller_period_is_refused(small_plan, tmp_path, capsys, args, words):
+    """An image every 1e-6 mm meant 50 000 images a controller period, each O(images so far):
+    the run never ended."""
+    line = cli_error(capsys, "simulate", "--plan", small_plan, "--target-shift", "1,0", "--replan-every", "5", *args,
+                     "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "1e-6", "--replan-every", "5"], "--observe-every 1e-06 mm is finer than the 0.05 mm"),
+    (["--replan-every", "0", "--replan-every", "1e-300"], "--replan-every 1e-300 mm is finer than the 0.05 mm"),
+    (["--target-sigma", "1e300"], "--target-sigma 1e+300 mm is beyond the limit of 10 mm"),
+])
+def test_a_study_refuses_imaging_finer_than_a_controller_period(tmp_path, capsys, args, words):
+    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, "--quiet", *args, "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args", [["--observe-every", "5"], ["--target-sigma", "0.3"], ["--replan-start", "tip"],
+                                  ["--replan-every", "5"], ["--oracle-preop"]])
+def test_a_3d_study_refuses_the_replanning_options_it_would_ignore(tmp_path, capsys, args):
+    line = cli_error(capsys, "montecarlo", "--scenario", "default3d", "--runs", 2, "--quiet", *args,
+                     "--out", tmp_path / "o")
+    assert f"({args[0]}: on-line replanning is 2-D only)" in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", ["spiral", "plan", "plan3d", "simulate3d", "demo3d", "simulate", "demo",
+                                     "montecarlo", "riskmap"])
+def test_every_usage_error_begins_as_every_other_error(capsys, command):
+    from sting_sim.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([command, "--no-such-option"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("sting-sim: error: ") and ("--no-such-option" in err or "required" in err), err
+
+
+@pytest.mark.parametrize("scenario", ["default", "default3d"])
+@pytest.mark.parametrize("option, words", [
+    ("--registration-mm", "montecarlo.registration_mm 1e+308 mm is beyond the limit of 10 mm"),
+    ("--registration-deg", "montecarlo.registration_deg 1e+308 deg is beyond the limit of 30 deg"),
+    ("--target-shift-mm", "montecarlo.target_shift_mm 1e+308 mm is beyond the limit of 20 mm"),
+    ("--gain-error-std", "montecarlo.gain_error_std 1e+308 is beyond the limit of 1"),
+])
+def test_every_study_spread_is_bounded_as_a_run_is(tmp_path, capsys, scenario, option, words):
+    """At 1e308 the rows read 'error: ValueError', summary.json held NaN and Infinity, exit 0."""
+    line = cli_error(capsys, "montecarlo", "--scenario", scenario, "--runs", 2, "--quiet", option, "1e308",
+                     "--out", tmp_path / "o")
+    assert words in line and not (tmp_path / "o").exists()
+
+
+def test_a_scenarios_own_spreads_meet_the_same_bounds(tmp_path, capsys):
+    text = SCENARIO.read_text().replace("registration_deg = 1.0", "registration_deg = 1e308")
+    text = text.replace('"../maps/', f'"{ROOT}/data/maps/').replace('"../../models/', f'"{ROOT}/models/')
+    (tmp_path / "s.toml").write_text(text)
+    line = cli_error(capsys, "montecarlo", "--scenario", tmp_path / "s.toml", "--runs", 2, "--quiet",
+                     "--out", tmp_path / "o")
+    assert "montecarlo.registration_deg 1e+308 deg is beyond the limit of 30 deg" in line
+
+
+@pytest.mark.parametrize("registration, words", [
+    ("1e308,0,0,0,0,0", "--registration position 1e+308 mm is beyond the limit of 10 mm"),
+    ("1e300,1e300,1e300,0,0,0", "--registration position 1.73205e+300 mm is beyond the limit of 10 mm"),
+    ("0,0,0,1e308,1e308,0", "--registration rotation 1.41421e+308 rad is beyond the limit of 30 deg"),
+    ("0,0,0,0,1,0", "--registration rotation 57.2958 deg is beyond the limit of 30 deg"),
+])
+def test_a_huge_registration_is_one_line_and_no_warning(tmp_path, capsys, registration, words):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's overflow warning in the norm reached stderr
+        line = cli_error(capsys, "simulate3d", "--plan", tmp_path / "plan3d.json", "--registration", registration,
+                         "--out", tmp_path / "o")
+    assert words in line
+
+
+def test_json_outputs_are_standard_json_or_nothing(tmp_path):
+    from planner.io import atomic_write_json
+
+    with pytest.raises(ValueError):
+        atomic_write_json(tmp_path / "s.json", {"rate": float("nan")})
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("value", ["-inf", "-nan", "-Infinity"])
+def test_a_negative_infinity_is_a_value_not_an_option(tmp_path, capsys, value):
+    line = cli_error(capsys, "simulate", "--plan", tmp_path / "plan.json", "--speed", value, "--out", tmp_path / "o")
+    assert "--speed must be a positive number of mm/s" in line
+
+
 # --- plan.json as read by simulate -----------------------------------------------------------
 
 def _edit(plan, path, value):
@@ -203,6 +314,52 @@ def _edit(plan, path, value):
         del node[last]
     else:
         node[last] = value
+
+
+def test_simulate_refuses_a_plan_whose_start_is_off_the_map(small_plan, tmp_path, capsys):
+    plan = json.loads(small_plan.read_text())
+    for key, v in (("start", -150.0), ("target", -150.0)):  # the whole plan moved: its path still ends at the target
+        plan[key]["x"] += v
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    line = cli_error(capsys, "simulate", "--plan", tmp_path / "p.json", "--out", tmp_path / "o")
+    assert "start (-40, 168) mm is off the map" in line and not (tmp_path / "o").exists()
+
+
+def test_simulate_refuses_a_plan_beyond_the_probe_that_follows_it(small_plan, tmp_path, capsys):
+    from planner.bundled import DEFAULT_PROBE
+
+    probe = tmp_path / "probe.toml"
+    probe.write_text(DEFAULT_PROBE.read_text().replace("dkappa_max_per_mm2 = 0.001", "dkappa_max_per_mm2 = 1e-5"))
+    line = cli_error(capsys, "simulate", "--plan", small_plan, "--probe", probe, "--out", tmp_path / "o")
+    assert "the selected path bends beyond the limits of the probe 'STING 4 mm': max |dkappa/ds|" in line
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--observe-every", "2"], "--observe-every: only on-line replanning uses them; add --replan-every MM"),
+    (["--target-sigma", "0.1", "--replan-start", "tip"], "--target-sigma, --replan-start: only on-line replanning"),
+])
+def test_imaging_options_without_replanning_are_refused_not_ignored(small_plan, tmp_path, capsys, args, words):
+    line = cli_error(capsys, "simulate", "--plan", small_plan, *args, "--out", tmp_path / "o")
+    assert words in line
+    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, *args, "--out", tmp_path / "o")
+    assert "add an arm with --replan-every MM" in line
+
+
+@pytest.mark.parametrize("start, words", [
+    ("0,0,0,1e300", "curvatures must lie within +-1 /mm"),
+    ("0,0,1e5,0", "headings must lie within +-100 rad"),
+])
+def test_a_spiral_posture_bending_or_turning_beyond_reason_is_refused_without_warnings(capsys, start, words):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 1e300 /mm overflowed the solver
+        assert words in cli_error(capsys, "spiral", "--start", start, "--goal", "100,10,0,0")
+
+
+def test_spiral_out_without_batch_is_refused_not_ignored(tmp_path, capsys):
+    line = cli_error(capsys, "spiral", "--start", "0,0,0,0", "--goal", "100,10,0,0", "--out", tmp_path / "s.json")
+    assert "--out is for --batch" in line and not (tmp_path / "s.json").exists()
 
 
 def _colliding_index(plan):
@@ -228,12 +385,27 @@ def _colliding_index(plan):
     (["candidates", "selected", "length"], 1e6, "the path length limit"),
     (["candidates", "selected", "length"], None, "length must be a finite number"),
     (["candidates", "selected", "theta_T"], None, "theta_T must be a finite number"),
-    (["candidates", "selected", "max_abs_kappa"], ..., "max_abs_kappa must be a finite number"),
     (["candidates", "colliding", "status"], "bogus", "status must be one of"),
-    (["path"], None, "'path' must be an object"),
-    (["path", "x"], [1.0], "path.x and path.y must be lists of equal length"),
-    (["path", "x"], [1.0] * 200_000, "path.x and path.y must be lists of equal length"),
     (["candidates"], [{"status": "collision", "coeffs": None}] * 10_001, "beyond the limit of 10000"),
+    (["candidates", "colliding", "theta_T"], None, "theta_T must be a finite number"),  # replanning reads them all
+    (["candidates", "colliding", "order"], 10**4, "order must be null or an integer from 1 to 9"),
+    (["candidates", "colliding", "coeffs", -1], 1e300, "coeffs must be a polynomial whose curvature is finite"),
+    (["weights"], "x", "'weights' must be an object"),
+    (["weights", "alpha"], "x", "weights.alpha must be a finite number"),
+    (["weights", "alpha"], 2.0, "weights must be >= 0 and sum to 1"),
+    (["method"], "magic", "method must be one of sting, paper"),
+    (["optimizer"], None, "optimizer must be one of batched, slsqp"),
+    (["frame"], float("nan"), "frame must be a string"),  # sim.json copies it
+    (["start", "theta"], 1e300, "start.theta must be a heading within"),
+    (["constraints", "kappa_max"], 1e300, "constraints.kappa_max must be positive, at most 1,"),
+    (["constraints", "clearance_mm"], 1e300, "constraints.clearance_mm must be positive, at most 30"),
+    (["candidates", "selected", "coeffs", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+ /mm > 0.0065 /mm .exact, from its coefficients"),
+    (["candidates", "selected", "coeffs", -1], 1e300, "coeffs must be a polynomial whose curvature is finite"),
+    (["target", "x"], 121.01, "ends 0.01 mm from the recorded target .more than 0.001 mm."),
+    (["candidates", "selected", "coeffs", 0], 1e-3, "starts with curvature .0.001. /mm, not the recorded start's"),
+    (["target", "x"], 130.0, "ends 9"),
+    (["candidates", "selected", "theta_T"], 0.0, "arrives at heading"),
+    (["candidates", "selected", "kappa_T"], 1e-3, "kappa_T 0.001 /mm; plan again"),
 ])
 def test_hand_edited_plans_are_refused_in_one_line(small_plan, tmp_path, path, value, words):
     from planner.planfile import read_plan
@@ -394,6 +566,20 @@ def test_a_full_disk_at_write_time_is_one_line(tmp_path, monkeypatch):
 
 # --- messages --------------------------------------------------------------------------------
 
+def test_an_output_over_a_pipe_or_device_is_refused_and_leaves_it_in_place(tmp_path, capsys):
+    """`spiral --batch B --out /dev/null` renamed a regular file over the device."""
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "in.json").write_text('[{"start": [0, 0, 0, 0], "goal": [100, 10, 0, 0]}]')
+    line = cli_error(capsys, "spiral", "--batch", tmp_path / "in.json", "--out", tmp_path / "fifo")
+    assert "not a regular file (a device, a pipe or a socket)" in line
+    (tmp_path / "o").mkdir()
+    os.mkfifo(tmp_path / "o" / "plan.png")
+    line = cli_error(capsys, "plan", "--scenario", SCENARIO, "--theta-range=-1.63:-1.57:4", "--out", tmp_path / "o")
+    assert "plan.png: not a regular file" in line
+    assert (tmp_path / "fifo").is_fifo() and (tmp_path / "o" / "plan.png").is_fifo()
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["plan.png"]  # plan.json not moved in either
+
+
 def test_an_empty_file_name_is_refused(tmp_path):
     proc = run_cli("plan", "--scenario", SCENARIO, "--out", "")
     assert_one_line_error(proc, "invalid path value: ''")
@@ -474,6 +660,48 @@ def test_ctrl_c_while_simulating_is_one_line_exit_130_and_writes_nothing(small_p
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
     assert not (tmp_path / "o").exists()
+
+
+def interrupt_during_run(args, cwd=ROOT, settle_s: float = 2.0):
+    """Start `sting-sim ARGS`, Ctrl-C it `settle_s` after pydrake is loaded (its run under way);
+    returns (exit code, seconds from the Ctrl-C to the exit, stderr)."""
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "sting_sim.cli", *map(str, args)], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_until_loaded(proc, "pydrake")
+    time.sleep(settle_s)
+    proc.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    _, stderr = proc.communicate(timeout=300)
+    return proc.returncode, time.monotonic() - sent, stderr
+
+
+def test_a_nested_deferral_shares_the_flag_and_an_ignored_ctrl_c_stays_ignored():
+    import signal
+
+    from sting_sim.signals import sigint_deferred
+
+    with sigint_deferred() as outer:
+        with sigint_deferred() as inner:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs between bytecodes
+        assert inner is outer and outer.is_set()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a study's worker process
+    try:
+        with sigint_deferred() as stop:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN and not stop.is_set()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_ends_a_long_run_at_once_not_when_drake_is_done(small_plan, tmp_path):
+    """At 0.02 mm/s the run takes ~20 s of wall time; a Simulator monitor sees the Ctrl-C at the
+    next step."""
+    code, latency, stderr = interrupt_during_run(["simulate", "--plan", small_plan, "--speed", "0.02",
+                                                  "--out", tmp_path / "o"])
+    assert code == 130 and stderr.strip() == "sting-sim: interrupted", stderr
+    assert latency < 5.0 and not (tmp_path / "o").exists()
 
 
 def test_output_piped_into_head_is_no_traceback(tmp_path):

@@ -182,7 +182,6 @@ def plan_and_report(args, table: bool = True) -> Planned:
     ws, query = prepare(args)
     found = search_entries(args, ws, query) if entry_search_requested(args) else None
     result = plan(query, ws) if found is None else found.result
-    note_planning_bound(query.kappa_max, ws.probe)  # once planned: bad input gets its one line alone
     if table:
         print(format_table(result) if found is None else format_entry_table(found))
     if found is not None:
@@ -204,6 +203,7 @@ def plan_and_write(args, table: bool = True) -> Planned:
         names = write_outputs(planned, batch, args.weights_figure)
     for name in names:
         print(f"wrote {out / name}")
+    note_planning_bound(planned.result.query.kappa_max, planned.workspace.probe)  # last: bad input gets its line alone
     if planned.entries is not None:
         t = {**planned.entries.timings_s, "outputs": time.perf_counter() - t0}
         print("entry search times [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))

@@ -107,12 +107,12 @@ def plan_and_write(args):
     ws, query = prepare(args)
     t_ws = time.perf_counter() - t0
     result = plan(query, ws)
-    note_planning_bound(query.kappa_max, ws.probe)  # once planned: bad input gets its one line alone
     print(summary(result))
     with output_batch(out) as batch:
         names = write_outputs(ws, result, batch)
     for name in names:
         print(f"wrote {out / name}")
+    note_planning_bound(query.kappa_max, ws.probe)  # last: bad input gets its one line alone
     times = {"workspace": t_ws, **result.timings_s}
     print("times [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in times.items()))
     return ws, result

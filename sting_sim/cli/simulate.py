@@ -16,13 +16,14 @@ from planner.io import atomic_write_json, check_output_dir, output_batch
 from planner.limits import (MAX_DELAY_S, MAX_KAPPA_DISTURBANCE, MAX_NOISE_DEG, MAX_NOISE_MM, MAX_OMEGA, MIN_OMEGA,
                             check_at_most)
 from planner.planfile import LoadedPlan, read_plan
+from planner.planfile_common import check_bounds
 from planner.probe import ProbeModel, load_probe
 from planner.riskmap import RiskMap, load_riskmap
-from sting_sim.cli.args import check_seed, parse_floats
-from sting_sim.cli.notes import note_if_untrackable
+from sting_sim.cli.args import check_replanning, check_seed, idle_imaging_options, parse_floats
+from sting_sim.cli.notes import note_if_untrackable, note_planning_bound
 from sting_sim.diagram import Disturbances
 from planner.bundled import DEFAULT_PROBE
-from sting_sim.run import RunConfig, SimLog, simulate
+from sting_sim.run import RunConfig, SimLog, check_speed, simulate
 from sting_sim.scoring import outside_design_range, score
 from sting_sim.signals import sigint_deferred
 
@@ -80,19 +81,23 @@ class ReplanOptions:
     start_from: str = "reference"  # planner.replan.ReplanSettings.start_from
 
 
-def replan_options_from_args(args) -> ReplanOptions:
-    """Validated replanning options: finite, >= 0 distances and sigma, imaging every > 0 mm."""
+def replan_options_from_args(args, config: RunConfig) -> ReplanOptions:
+    """Validated replanning options (check_replanning), for a run at `config`'s speed and period;
+    the imaging options are refused without --replan-every (they would do nothing)."""
     shift = (0.0, 0.0) if args.target_shift is None else parse_floats(args.target_shift, 2, "--target-shift")
-    values = {"--replan-every": args.replan_every, "--observe-every": args.observe_every,
-              "--target-sigma": args.target_sigma}
-    for name, v in values.items():
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be a finite number >= 0 mm, got {v}")
-    if args.observe_every <= 0:
-        raise InputError(f"--observe-every must be > 0 mm, got {args.observe_every}")
-    check_at_most("--target-sigma", args.target_sigma, MAX_NOISE_MM, "mm")
-    return ReplanOptions(shift, args.replan_every, args.observe_every, args.target_sigma,
-                         getattr(args, "replan_start", "reference"))
+    default = ReplanOptions()
+    options = ReplanOptions(shift, args.replan_every, _given(args, "observe_every", default.observe_every_mm),
+                            _given(args, "target_sigma", default.sigma_mm), _given(args, "replan_start", default.start_from))
+    check_replanning([options.every_mm], options.observe_every_mm, options.sigma_mm, config.speed, config.period_s)
+    idle = idle_imaging_options(args, options.every_mm != 0)
+    if idle:
+        raise InputError(f"{', '.join(idle)}: only on-line replanning uses them; add --replan-every MM")
+    return options
+
+
+def _given(args, name: str, default):
+    value = getattr(args, name, None)
+    return default if value is None else value
 
 
 def check_shifted_target(plan: LoadedPlan, riskmap: RiskMap, field_: ClearanceField, shift) -> None:
@@ -115,13 +120,15 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
     speed = probe.speed_mm_s if args.speed is None else args.speed
     if not (math.isfinite(speed) and speed > 0):
         raise InputError(f"--speed must be a positive number of mm/s, got {speed}")
+    check_speed(speed, RunConfig.period_s)
     if args.omega is not None and not MIN_OMEGA <= args.omega <= MAX_OMEGA:
         raise InputError(f"--omega must be a bandwidth in [{MIN_OMEGA:g}, {MAX_OMEGA:g}] rad/mm, got {args.omega}")
     return RunConfig(controller=args.controller, omega=args.omega, speed=speed)
 
 
 def load_plan_and_map(plan_path):
-    """The checked plan and its map, refused if the map's PNG or sidecar changed since planning."""
+    """The checked plan and its map, refused if the map's PNG or sidecar changed since planning
+    or the plan's start or target is off the map (a hand-edited plan)."""
     plan = read_plan(plan_path)
     if plan.map_file is None:
         raise InputError(f"{plan_path}: the plan names no map file")
@@ -131,7 +138,17 @@ def load_plan_and_map(plan_path):
     if riskmap.sidecar_sha256() != plan.map_sidecar_sha256 or riskmap.mm_per_px != plan.map_mm_per_px:
         raise InputError(f"{plan.map_file.with_suffix('.toml')}: the map's sidecar has changed since it was "
                          f"planned on (mm_per_px {plan.map_mm_per_px:g} then, {riskmap.mm_per_px:g} now); plan again")
+    for name, (x, y) in (("start", plan.path.start[:2]), ("target", plan.target)):
+        if not riskmap.grid.contains(x, y):
+            raise InputError(f"{plan_path}: {name} ({x:g}, {y:g}) mm is off the map")
     return plan, riskmap
+
+
+def check_plan_within_probe(plan_path, plan, probe: ProbeModel) -> None:
+    """InputError unless the selected path of a 2-D or 3-D plan (its exact peak |kappa| and
+    |dkappa/ds|) is within the limits of the probe that is to follow it."""
+    check_bounds(f"{plan_path}: the selected path", plan.peak_kappa, plan.peak_dkappa, probe.kappa_max_per_mm,
+                 probe.dkappa_max_per_mm2, f"the limits of the probe {probe.name!r}")
 
 
 def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: ProbeModel,
@@ -205,6 +222,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     from sting_sim.replanning import make_setup, query_from_plan
 
     plan, riskmap = load_plan_and_map(plan_path)
+    check_plan_within_probe(plan_path, plan, probe)
     note_if_untrackable(plan.peak_kappa, probe)
     field_ = build_clearance_field(riskmap, probe.clearance_mm)
     check_shifted_target(plan, riskmap, field_, replanning.shift_mm)
@@ -212,7 +230,7 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
                        replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
                        dist.seed, replanning.start_from)
-    with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
+    with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
         log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
     if stop.is_set():
         raise KeyboardInterrupt
@@ -265,7 +283,7 @@ def run_simulate(args) -> int:
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
-    replanning = replan_options_from_args(args)
+    replanning = replan_options_from_args(args, config)
     run = run_plan(Path(args.plan), probe, config, dist, replanning)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
@@ -297,5 +315,6 @@ def run_demo(args) -> int:
         write_sim(run, batch.dir, out / "plan.json")
     for name in names:
         print(f"wrote {out / name}")
+    note_planning_bound(planned.result.query.kappa_max, planned.workspace.probe)
     print_metrics(run.metrics, out, probe)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT

@@ -13,13 +13,14 @@ from controllers.reference3d import PathReference3D
 from planner.bundled import DEFAULT_PROBE
 from planner.errors import InputError
 from planner.io import atomic_write_json, check_output_dir, output_batch
-from planner.limits import MAX_NOISE_DEG, MAX_NOISE_MM, check_at_most
+from planner.limits import check_registration
 from planner.planfile3d import LoadedPlan3D, read_plan3d
 from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
 from sting_sim.cli.args import parse_floats
-from sting_sim.cli.notes import note_if_untrackable
-from sting_sim.cli.simulate import NOT_PASSED_EXIT, check_disturbances, print_metrics, run_config_from_args
+from sting_sim.cli.notes import note_if_untrackable, note_planning_bound
+from sting_sim.cli.simulate import (NOT_PASSED_EXIT, check_disturbances, check_plan_within_probe, print_metrics,
+                                    run_config_from_args)
 from sting_sim.diagram import Disturbances3D
 from sting_sim.run import RunConfig
 from sting_sim.run3d import SimLog3D, follow_path3d
@@ -43,10 +44,7 @@ def disturbances3d_from_args(args) -> Disturbances3D:
               "noise_mm": args.noise_mm, "noise_deg": args.noise_deg, "delay_s": args.delay}
     check_disturbances(values, args.seed)
     registration = parse_floats(args.registration, 6, "--registration") if args.registration is not None else (0.0,) * 6
-    check_at_most("--registration position", float(np.linalg.norm(registration[:3])), MAX_NOISE_MM, "mm")
-    rotation = math.hypot(*registration[3:])  # rad; may be 1e308, whose degrees would overflow
-    if not rotation <= math.radians(MAX_NOISE_DEG):
-        raise InputError(f"--registration rotation {rotation:g} rad is beyond the limit of {MAX_NOISE_DEG:g} deg")
+    check_registration(math.hypot(*registration[:3]), math.hypot(*registration[3:]))  # (hypot: no overflow warning)
     return Disturbances3D(gain_error=args.gain_error, kappa_disturbance=kappa_d, noise_mm=args.noise_mm,
                           noise_deg=args.noise_deg, delay_s=args.delay, initial_error=registration, seed=args.seed)
 
@@ -91,9 +89,10 @@ def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbanc
     from planner.cspace3d import build_clearance_field_3d
 
     plan, volume = load_plan_and_volume(plan_path)
+    check_plan_within_probe(plan_path, plan, probe)
     note_if_untrackable(plan.path.curvature_bounds()[0], probe)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
-    with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
+    with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
         reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p)
     if stop.is_set():
         raise KeyboardInterrupt
@@ -175,5 +174,6 @@ def run_demo3d(args) -> int:
         write_sim3d(run, batch.dir, out / "plan3d.json", anatomy)
     for name in names:
         print(f"wrote {out / name}")
+    note_planning_bound(query.kappa_max, ws.probe)
     print_metrics(run.metrics, out, probe, OUTPUTS)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT

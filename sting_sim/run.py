@@ -15,6 +15,7 @@ from planner.frame import Grid
 from planner.limits import MAX_SIM_STEPS, MIN_SIM_STEPS, MAX_STEP_MM, check_at_most
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances, build_closed_loop
+from sting_sim.monitor import LimitMonitor, all_checks
 from sting_sim.plant import TipParams
 
 DEFAULT_PERIOD_S = 0.05  # 20 Hz controller and logging: 0.05 mm of insertion per sample at 1 mm/s
@@ -23,12 +24,15 @@ TIME_MARGIN = 1.5  # the run may last this many times the nominal insertion time
 
 @dataclass(frozen=True)
 class RunConfig:
-    """How to run: controller name and bandwidth [rad/mm], insertion speed [mm/s], period [s]."""
+    """How to run: controller name and bandwidth [rad/mm], insertion speed [mm/s], period [s];
+    with `fail_fast`, the run stops at the first sample beyond the probe's limits
+    (sting_sim.monitor.LimitMonitor), its log ending with that sample."""
 
     controller: str = DEFAULT_LAW
     omega: float | None = None
     speed: float | None = None  # default: the probe's nominal speed
     period_s: float = DEFAULT_PERIOD_S
+    fail_fast: bool = False
 
 
 @dataclass(frozen=True)
@@ -37,7 +41,8 @@ class SimLog:
     the measured pose when noise is on. offset_rate[i] is the rate applied from t_i onward, over
     [t_i, t_{i+1}), so offset[i+1] = offset[i] + offset_rate[i] (t_{i+1} - t_i) within the clip.
     `reason` says why the run ended; `replans` holds one record per on-line replan (see
-    sting_sim.replanning), empty without replanning."""
+    sting_sim.replanning), empty without replanning; `stopped_at` is the sting_sim.bounds.Violation
+    at which a fail-fast run stopped (its last sample), else None."""
 
     t: np.ndarray
     x: np.ndarray
@@ -51,6 +56,7 @@ class SimLog:
     wall_s: float
     replans: tuple = ()
     followed: tuple = ()  # (t [s], controllers.reference.PathReference) of each replanned path, as replans
+    stopped_at: object = None
 
 
 def actuator_model(probe: ProbeModel, speed: float) -> ActuatorModel:
@@ -114,17 +120,28 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     loop.plant.set_state(plant_ctx, *start, path.coeffs[0] / probe.k_offset_per_mm2)
     if loop.sensor is not None:
         loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.array(start))
-    reason, wall = advance(simulator, duration, config.period_s)
-    return _collect(loop, root, reason, wall)
+    monitor = limit_monitor(loop.plant, probe, config)
+    reason, wall = advance(simulator, duration, config.period_s, () if monitor is None else (monitor,))
+    return _collect(loop, root, reason, wall, monitor)
 
 
-def advance(simulator: Simulator, duration_s: float, period_s: float) -> tuple[str, float]:
+def limit_monitor(plant, probe: ProbeModel, config: RunConfig) -> LimitMonitor | None:
+    """The fail-fast monitor of a run's plant (ending the run as a termination, so that its log is
+    kept), or None when config.fail_fast is off."""
+    return LimitMonitor.for_plant(plant, probe, stop=True) if config.fail_fast else None
+
+
+def advance(simulator: Simulator, duration_s: float, period_s: float, checks=()) -> tuple[str, float]:
     """Run a closed loop to its termination or `duration_s`: (why it ended, wall time [s]).
     The command is constant between controller samples and the dynamics are smooth, so one fixed
-    third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4)."""
+    third-order Runge-Kutta step per period is accurate to ~1e-6 mm (tests check 1e-4).
+    `checks` (root context -> EventStatus or None) run after every step as the Simulator's
+    monitor (sting_sim.monitor.all_checks); one that terminates ends the run with its message."""
     integrator = simulator.get_mutable_integrator()
     integrator.set_maximum_step_size(period_s)
     integrator.set_fixed_step_mode(True)
+    if checks:
+        simulator.set_monitor(all_checks(*checks))
     t0 = time.perf_counter()
     status = simulator.AdvanceTo(duration_s)
     ended = status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition
@@ -133,7 +150,7 @@ def advance(simulator: Simulator, duration_s: float, period_s: float) -> tuple[s
     return (status.message() if ended else "time limit reached"), time.perf_counter() - t0
 
 
-def _collect(loop, root, reason, wall) -> SimLog:
+def _collect(loop, root, reason, wall, monitor: LimitMonitor | None = None) -> SimLog:
     def log(name):
         return loop.loggers[name].FindLog(root)
 
@@ -148,7 +165,7 @@ def _collect(loop, root, reason, wall) -> SimLog:
     return SimLog(t=state.sample_times().copy(), x=data[0].copy(), y=data[1].copy(), theta=data[2].copy(),
                   offset=offset, offset_rate=_outgoing_rates(loop, root, offset),
                   kappa=loop.plant.curvatures_of(offset), measured=measured, reason=reason, wall_s=wall,
-                  replans=replans, followed=followed)
+                  replans=replans, followed=followed, stopped_at=monitor.violation if monitor else None)
 
 
 def _outgoing_rates(loop, root, offset: np.ndarray) -> np.ndarray:

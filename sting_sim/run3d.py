@@ -17,7 +17,7 @@ from planner.errors import InputError
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances3D, build_closed_loop_3d
 from sting_sim.plant3d import TipParams3D
-from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size
+from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size, limit_monitor
 from sting_sim.scoring import score3d
 
 
@@ -26,7 +26,8 @@ class SimLog3D:
     """Signals at the controller period t_i (n,): true position p (n, 3) [mm], orientation
     quaternion (n, 4) (w, x, y, z of R = [T N1 N2], unit), offsets [mm], applied offset rates
     [mm/s] over [t_i, t_{i+1}), true body-frame curvature [1/mm]; the measured pose (n, 7) when
-    noise is on; why the run ended and its wall time [s] (Simulator.AdvanceTo)."""
+    noise is on; why the run ended and its wall time [s] (Simulator.AdvanceTo); the
+    sting_sim.bounds.Violation at which a fail-fast run stopped (its last sample), else None."""
 
     t: np.ndarray
     p: np.ndarray
@@ -40,6 +41,7 @@ class SimLog3D:
     measured: np.ndarray | None
     reason: str
     wall_s: float
+    stopped_at: object = None
 
     @property
     def kappa_norm(self) -> np.ndarray:
@@ -100,11 +102,12 @@ def simulate3d(reference: PathReference3D, probe: ProbeModel, config: RunConfig 
                          reference.kappa[0] / probe.k_offset_per_mm2)
     if loop.sensor is not None:
         loop.sensor.GetMyMutableContextFromRoot(root).SetDiscreteState(np.concatenate([p0, q0]))
-    reason, wall = advance(simulator, duration, config.period_s)
-    return _collect(loop, root, reason, wall)
+    monitor = limit_monitor(loop.plant, probe, config)
+    reason, wall = advance(simulator, duration, config.period_s, () if monitor is None else (monitor,))
+    return _collect(loop, root, reason, wall, monitor)
 
 
-def _collect(loop, root, reason: str, wall: float) -> SimLog3D:
+def _collect(loop, root, reason: str, wall: float, monitor=None) -> SimLog3D:
     def log(name):
         return loop.loggers[name].FindLog(root)
 
@@ -119,7 +122,8 @@ def _collect(loop, root, reason: str, wall: float) -> SimLog3D:
     return SimLog3D(t=state.sample_times().copy(), p=data[:3].T.copy(), quaternion=data[3:7].T.copy(),
                     offset1=data[7].copy(), offset2=data[8].copy(), offset_rate1=rates[0].copy(),
                     offset_rate2=rates[1].copy(), kappa1=kappa[0].copy(), kappa2=kappa[1].copy(),
-                    measured=measured, reason=reason, wall_s=wall)
+                    measured=measured, reason=reason, wall_s=wall,
+                    stopped_at=monitor.violation if monitor else None)
 
 
 def follow_path3d(path, volume, field_, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, target_p):

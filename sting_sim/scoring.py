@@ -6,9 +6,8 @@ from controllers.reference import PathReference
 from planner.cspace import ClearanceField
 from planner.probe import ProbeModel
 from planner.spiral import wrap_angle
+from sting_sim.bounds import bound_counts
 from sting_sim.run import SimLog
-
-RATE_TOLERANCE = 1e-9  # the applied rate equals the limit when saturated; allow float rounding
 
 
 def outside_design_range(gain_error: float, kappa_disturbance: float, probe: ProbeModel) -> bool:
@@ -62,13 +61,6 @@ def closest_approach_of(points: np.ndarray, target) -> tuple[float, int, float]:
     dist = np.linalg.norm(rel[:-1] + t[:, None] * d, axis=1)
     k = int(np.argmin(dist))
     return float(dist[k]), k, float(t[k])
-
-
-def bound_counts(abs_kappa: np.ndarray, abs_rates: np.ndarray, probe: ProbeModel) -> tuple[int, int]:
-    """(kappa violations, offset-rate violations): samples with |kappa| > kappa_max, and rate
-    samples (any offset) beyond the rate limit."""
-    return (int(np.sum(abs_kappa > probe.kappa_max_per_mm)),
-            int(np.sum(abs_rates > probe.offset_rate_max_mm_s + RATE_TOLERANCE)))
 
 
 def passed(reached: bool, final_err: float, clearance: float | None, violations: int, probe: ProbeModel) -> bool:

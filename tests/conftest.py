@@ -34,3 +34,18 @@ def assert_one_line_error(proc, words: str) -> None:
 @pytest.fixture
 def cli():
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def limit_plans(tmp_path_factory):
+    """(plan.json, plan3d.json) of the default scenarios planned at the probe's limit (kappa_max
+    0.01 /mm, few candidates): the feedforward law in tissue 50 % stiffer than nominal, outside
+    the 20 % design range, takes their curvature beyond kappa_max halfway along."""
+    from sting_sim.cli import main
+
+    out = tmp_path_factory.mktemp("limit_plans")
+    assert main(["plan", "--scenario", "default", "--kappa-max", "0.01", "--theta-range=-1.72:-1.70:3",
+                 "--out", str(out / "2d")]) == 0
+    assert main(["plan3d", "--scenario", "default3d", "--kappa-max", "0.01", "--count", "7",
+                 "--out", str(out / "3d")]) == 0
+    return out / "2d" / "plan.json", out / "3d" / "plan3d.json"

@@ -81,6 +81,13 @@ def _add_disturbance_options(p) -> None:
     p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
 
 
+def _add_fail_fast_option(p) -> None:
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop the run at the first sample beyond the probe's limits (|kappa| > kappa_max, an offset "
+                        "rate beyond offset_rate_max), say where on one line, write the outputs up to it "
+                        "(\"stopped_at\" in the JSON) and exit 4")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
@@ -172,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="registration error of the true start pose: position [mm, world] and a rotation vector "
                         "[rad] in the start frame")
     p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
+    _add_fail_fast_option(p)
     p.set_defaults(func=_deferred("simulate3d", "run_simulate3d"))
 
     p = sub.add_parser("demo3d", help="plan default3d and follow it in the 3-D closed loop",
@@ -206,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replan-start", choices=("tip", "reference"), default="reference",
                    help="a replanned path branches off the current path at the tip's progress, keeping the error "
                         "integral (default), or starts at the tracked tip")
+    _add_fail_fast_option(p)
     p.set_defaults(func=_deferred("simulate", "run_simulate"))
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",

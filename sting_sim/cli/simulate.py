@@ -3,6 +3,7 @@ sim.json ("sting-sim/1"), tracking.png and recording.html. Exit 0 when the run p
 ran but did not pass, 2 on bad input."""
 
 import math
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -117,7 +118,8 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
         raise InputError(f"--speed must be a positive number of mm/s, got {speed}")
     if args.omega is not None and not MIN_OMEGA <= args.omega <= MAX_OMEGA:
         raise InputError(f"--omega must be a bandwidth in [{MIN_OMEGA:g}, {MAX_OMEGA:g}] rad/mm, got {args.omega}")
-    return RunConfig(controller=args.controller, omega=args.omega, speed=speed)
+    return RunConfig(controller=args.controller, omega=args.omega, speed=speed,
+                     fail_fast=getattr(args, "fail_fast", False))
 
 
 def load_plan_and_map(plan_path):
@@ -154,7 +156,9 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
             "period_s": config.period_s, "disturbances": asdict(dist), "seed": dist.seed,
             "outside_design_range": outside_design_range(dist.gain_error, dist.kappa_disturbance, probe),
             "probe": probe.name, "wall_time_s": log.wall_s, "replanning": asdict(replanning),
+            "fail_fast": config.fail_fast,
         },
+        "stopped_at": stopped_at_record(log),
         "target": {"planned": list(plan.target),
                    "true": [plan.target[0] + replanning.shift_mm[0], plan.target[1] + replanning.shift_mm[1]],
                    "motion": "linear in insertion depth: planned at entry, planned + shift at the planned length"},
@@ -163,6 +167,19 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
     if log.measured is not None:
         record["log"]["measured"] = {k: log.measured[:, i].tolist() for i, k in enumerate(("x", "y", "theta"))}
     return record
+
+
+def stopped_at_record(log) -> dict | None:
+    """sim.json's "stopped_at": where a fail-fast run stopped (the log's last sample: t [s], sample,
+    quantity, value, bound, bound_name, unit, message), or None for a run that was not stopped."""
+    return None if log.stopped_at is None else log.stopped_at.as_dict()
+
+
+def note_if_stopped(log) -> None:
+    """One stderr line when a fail-fast run stopped beyond the probe's limits."""
+    if log.stopped_at is not None:
+        print(f"sting-sim: fail-fast: {log.stopped_at.message}; the run stopped there (outputs up to it, "
+              f"\"stopped_at\" in the run's JSON)", file=sys.stderr)
 
 
 def _candidate_lines(plan: LoadedPlan):
@@ -267,6 +284,7 @@ def run_simulate(args) -> int:
     dist = disturbances_from_args(args)
     replanning = replan_options_from_args(args)
     run = run_plan(Path(args.plan), probe, config, dist, replanning)
+    note_if_stopped(run.log)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
     print_metrics(run.metrics, out, probe)

@@ -19,7 +19,8 @@ from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
 from sting_sim.cli.args import parse_floats
 from sting_sim.cli.notes import note_if_untrackable
-from sting_sim.cli.simulate import NOT_PASSED_EXIT, check_disturbances, print_metrics, run_config_from_args
+from sting_sim.cli.simulate import (NOT_PASSED_EXIT, check_disturbances, note_if_stopped, print_metrics,
+                                    run_config_from_args, stopped_at_record)
 from sting_sim.diagram import Disturbances3D
 from sting_sim.run import RunConfig
 from sting_sim.run3d import SimLog3D, follow_path3d
@@ -115,8 +116,9 @@ def sim3d_record(plan_name, run: SimRun3D) -> dict:
             "period_s": config.period_s,
             "disturbances": asdict(dist), "seed": dist.seed,
             "outside_design_range": outside_design_range(dist.gain_error, math.hypot(*dist.kappa_disturbance), probe),
-            "probe": probe.name, "wall_time_s": run.log.wall_s,
+            "probe": probe.name, "wall_time_s": run.log.wall_s, "fail_fast": config.fail_fast,
         },
+        "stopped_at": stopped_at_record(run.log),
         "target": {"p": run.plan.target_p.tolist()},
     }
     if run.log.measured is not None:
@@ -142,6 +144,7 @@ def run_simulate3d(args) -> int:
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     run = run_plan3d(Path(args.plan), probe, config, disturbances3d_from_args(args))
+    note_if_stopped(run.log)
     with output_batch(out) as batch:
         write_sim3d(run, batch.dir, args.plan)
     print_metrics(run.metrics, out, probe, OUTPUTS)

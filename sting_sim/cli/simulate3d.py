@@ -37,19 +37,29 @@ CONVENTIONS = {
 
 
 def disturbances3d_from_args(args) -> Disturbances3D:
-    """Validated 3-D disturbances: the 2-D checks (the additive curvature by its magnitude) and a
-    registration error within the tracker-noise limits."""
+    """Validated 3-D disturbances from the command line (see checked_disturbances3d)."""
     kappa_d = parse_floats(args.kappa_disturbance, 2, "--kappa-disturbance") if args.kappa_disturbance is not None else (0.0, 0.0)
-    values = {"gain_error": args.gain_error, "kappa_disturbance": math.hypot(*kappa_d),
-              "noise_mm": args.noise_mm, "noise_deg": args.noise_deg, "delay_s": args.delay}
-    check_disturbances(values, args.seed)
     registration = parse_floats(args.registration, 6, "--registration") if args.registration is not None else (0.0,) * 6
+    return checked_disturbances3d(args.gain_error, kappa_d, args.noise_mm, args.noise_deg, args.delay, registration,
+                                  args.seed)
+
+
+def checked_disturbances3d(gain_error: float, kappa_disturbance, noise_mm: float, noise_deg: float, delay_s: float,
+                           registration, seed: int) -> Disturbances3D:
+    """Validated 3-D disturbances: the 2-D checks (the additive curvature (2,) [1/mm] by its
+    magnitude) and a registration error (dx, dy, dz [mm], rx, ry, rz [rad]) within the
+    tracker-noise limits; InputError naming the command-line option otherwise."""
+    kappa_d = tuple(map(float, kappa_disturbance))
+    values = {"gain_error": gain_error, "kappa_disturbance": math.hypot(*kappa_d),
+              "noise_mm": noise_mm, "noise_deg": noise_deg, "delay_s": delay_s}
+    check_disturbances(values, seed)
+    registration = tuple(map(float, registration))
     check_at_most("--registration position", float(np.linalg.norm(registration[:3])), MAX_NOISE_MM, "mm")
     rotation = math.hypot(*registration[3:])  # rad; may be 1e308, whose degrees would overflow
     if not rotation <= math.radians(MAX_NOISE_DEG):
         raise InputError(f"--registration rotation {rotation:g} rad is beyond the limit of {MAX_NOISE_DEG:g} deg")
-    return Disturbances3D(gain_error=args.gain_error, kappa_disturbance=kappa_d, noise_mm=args.noise_mm,
-                          noise_deg=args.noise_deg, delay_s=args.delay, initial_error=registration, seed=args.seed)
+    return Disturbances3D(gain_error=gain_error, kappa_disturbance=kappa_d, noise_mm=noise_mm,
+                          noise_deg=noise_deg, delay_s=delay_s, initial_error=registration, seed=seed)
 
 
 def load_plan_and_volume(plan_path) -> tuple[LoadedPlan3D, RiskVolume]:

@@ -93,10 +93,15 @@ def test_an_installed_sting_sim_gives_pytest_the_plugin_without_asking(tmp_path,
     assert_nominal_passes_and_stiff_tissue_fails_naming_the_sample(run_user_tests(users, trackable_plan))
 
 
-def test_follow_runs_3d_plans_and_stops_where_asked(limit_plans):
-    nominal = follow(limit_plans[1], speed=5.0)
+def test_follow_runs_3d_paths_and_plans_and_stops_where_asked(limit_plans):
+    from planner import Workspace3D, plan
+
+    ws = Workspace3D.from_scenario("default3d")
+    path = plan(ws.query(count=7), ws).selected_candidate.path
+    nominal = follow(path, ws, speed=5.0, kappa_disturbance=(1e-4, -1e-4), noise_mm=0.3)
     assert isinstance(nominal, ClosedLoopRun) and nominal.passed and hasattr(nominal.log, "kappa1")
     assert_within_limits(nominal)
+    assert nominal.metrics["final_position_error_mm"] < 1.0 and nominal.log.measured is not None
     stiff = follow(limit_plans[1], controller="feedforward", gain_error=0.5, speed=5.0, fail_fast=True)
     v = stiff.log.stopped_at
     assert v is not None and len(stiff.log.t) == v.sample + 1 and not stiff.passed

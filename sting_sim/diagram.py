@@ -53,11 +53,13 @@ def add_probe(builder: DiagramBuilder, params: TipParams) -> ProbeTip:
 
 def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, tip: TipParams,
                       disturbances: Disturbances, period_s: float, duration_s: float,
-                      bounds_mm: tuple[float, float], replanning=None) -> ClosedLoop:
+                      bounds_mm: tuple[float, float], replanning=None, add_views=None) -> ClosedLoop:
     """The diagram and named handles. Loggers record at the controller period; the controller
     ends the run at the path's end or when the tip leaves the (width, height) `bounds_mm`. With
     `replanning` (a sting_sim.replanning.ReplanSetup whose settings are on), a Replanner feeds
     the controller its reference from the measured pose, the offset and the progress.
+    `add_views(builder, plant, period_s)`, if given, adds publish-only systems (a live view,
+    sting_sim.live) before the diagram is built.
 
     The plant's state is split into the true pose and the encoder offset by a Demultiplexer
     (C++: no Python callback per period); loggers record the state and the command the plant
@@ -92,6 +94,8 @@ def build_closed_loop(reference: PathReference, law, actuator: ActuatorModel, ti
                "command": LogVectorOutput(command, builder, period_s)}
     if sensor is not None:
         loggers["measured_pose"] = LogVectorOutput(pose_port, builder, period_s)
+    if add_views is not None:
+        add_views(builder, plant, period_s)
     return ClosedLoop(builder.Build(), plant, controller, sensor, loggers, replanner)
 
 
@@ -169,10 +173,11 @@ class ClosedLoop3D:
 
 
 def build_closed_loop_3d(reference, law, actuator: ActuatorModel, tip: TipParams3D, disturbances: Disturbances3D,
-                         period_s: float, duration_s: float, bounds_mm=None) -> ClosedLoop3D:
+                         period_s: float, duration_s: float, bounds_mm=None, add_views=None) -> ClosedLoop3D:
     """The 3-D diagram (the 2-D wiring: controller -> delay line -> tip -> sensor -> controller)
     and its named handles; loggers record at the controller period. `bounds_mm`: (lower (3),
-    upper (3)) corners [mm] of the box the tip must stay in, None for no bound."""
+    upper (3)) corners [mm] of the box the tip must stay in, None for no bound; `add_views` as
+    in build_closed_loop."""
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("probe_tip", ProbeTip3D(tip))
     steps = int(round(disturbances.delay_s / period_s))
@@ -183,4 +188,6 @@ def build_closed_loop_3d(reference, law, actuator: ActuatorModel, tip: TipParams
     builder.Connect(pose_port, controller.GetInputPort("tip_pose"))
     connect_actuation(builder, controller, plant, period_s, steps)
     loggers = add_loggers(builder, plant, pose_port if sensor is not None else None, period_s)
+    if add_views is not None:
+        add_views(builder, plant, period_s)
     return ClosedLoop3D(builder.Build(), plant, controller, sensor, loggers)

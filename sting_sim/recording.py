@@ -118,21 +118,27 @@ def write_recording(html_path, riskmap, field_, candidates, selected, log, probe
     log: a SimLog; window: (x0, x1, y0, y1) [mm] in the planner frame, shown whole and centred in the
     browser pane at any size (the longer side of the pane shows more of the map around it)."""
     meshcat = quiet_meshcat()
-    with tempfile.TemporaryDirectory() as tmp:
+    draw_plan_scene(meshcat, riskmap, field_, candidates, selected, window)
+    _add_replans(meshcat, log.replans)
+    _animate(meshcat, log, probe_diameter_mm, target_at)
+    atomic_write_bytes(html_path, _fit_window_to_pane(meshcat.StaticHtml(), window).encode())
+
+
+def draw_plan_scene(meshcat, riskmap, field_, candidates, selected, window) -> None:
+    """The still part of the scene (module docstring): the map, the configuration-space outline,
+    the candidates and the selected path, seen top-down over `window` (x0, x1, y0, y1) [mm];
+    the arguments as write_recording's. Also the scene of the live view (sting_sim.live)."""
+    with tempfile.TemporaryDirectory() as tmp:  # Meshcat reads the map's files at once
         _add_map(meshcat, riskmap, Path(tmp))
-        _add_cspace_outline(meshcat, field_)
-        for i, (status, x, y) in enumerate(candidates):
-            meshcat.SetLine(f"/candidates/{i}", _xz(x, y, DEPTH["candidates"]), 1.5, STATUS_RGBA[status])
-        if selected is not None:
-            v, f = _ribbon(*selected, 0.8, DEPTH["selected"])
-            meshcat.SetTriangleMesh("/selected", v, f, Rgba(0.0, 0.9, 1.0, 1))
-        _add_replans(meshcat, log.replans)
-        _animate(meshcat, log, probe_diameter_mm, target_at)
-        x0, x1, y0, y1 = window
-        # The camera stays on the world's X = Z = 0 line: Meshcat's orbit controls turn it towards the origin.
-        meshcat.Set2dRenderMode(RigidTransform([0.0, CAMERA_DEPTH, 0.0]), x0, x1, y0, y1)
-        html = meshcat.StaticHtml()
-    atomic_write_bytes(html_path, _fit_window_to_pane(html, window).encode())
+    _add_cspace_outline(meshcat, field_)
+    for i, (status, x, y) in enumerate(candidates):
+        meshcat.SetLine(f"/candidates/{i}", _xz(x, y, DEPTH["candidates"]), 1.5, STATUS_RGBA[status])
+    if selected is not None:
+        v, f = _ribbon(*selected, 0.8, DEPTH["selected"])
+        meshcat.SetTriangleMesh("/selected", v, f, Rgba(0.0, 0.9, 1.0, 1))
+    x0, x1, y0, y1 = window
+    # The camera stays on the world's X = Z = 0 line: Meshcat's orbit controls turn it towards the origin.
+    meshcat.Set2dRenderMode(RigidTransform([0.0, CAMERA_DEPTH, 0.0]), x0, x1, y0, y1)
 
 
 def _fit_window_to_pane(html, window):

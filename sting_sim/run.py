@@ -97,11 +97,12 @@ def check_run_size(length_mm: float, speed_mm_s: float, period_s: float) -> None
 
 def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConfig = RunConfig(),
              disturbances: Disturbances = Disturbances(), reference: PathReference | None = None,
-             replanning=None) -> SimLog:
+             replanning=None, live=None) -> SimLog:
     """Follow `path` from its start pose (plus the registration error) with the configured
     controller, the offset starting at the planned start curvature (InputError if that is beyond
     what the execution guarantees, see check_start_curvature). With `replanning` (a
-    sting_sim.replanning.ReplanSetup whose settings are on), the path is replanned on line."""
+    sting_sim.replanning.ReplanSetup whose settings are on), the path is replanned on line; with
+    `live` (a sting_sim.live.LiveView) the run streams to Meshcat, paced at its rate."""
     check_start_curvature(path, probe)
     speed = config.speed or probe.speed_mm_s
     check_run_size(path.length, speed, config.period_s)
@@ -110,8 +111,9 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     law = make_law(config.controller, config.omega)
     loop = build_closed_loop(reference, law, actuator_model(probe, speed), tip_params(probe, speed, disturbances),
                              disturbances, config.period_s, duration, (grid.width_mm, grid.height_mm),
-                             replanning if replanning is not None and replanning.settings.on else None)
-    simulator = Simulator(loop.diagram)
+                             replanning if replanning is not None and replanning.settings.on else None,
+                             add_views=live.add_to if live is not None else None)
+    simulator = paced_simulator(loop.diagram, live)
     root = simulator.get_mutable_context()
     x0, y0, th0 = path.start
     ex, ey, eth = disturbances.initial_error
@@ -123,6 +125,14 @@ def simulate(path: CurvaturePath, probe: ProbeModel, grid: Grid, config: RunConf
     monitor = limit_monitor(loop.plant, probe, config)
     reason, wall = advance(simulator, duration, config.period_s, () if monitor is None else (monitor,))
     return _collect(loop, root, reason, wall, monitor)
+
+
+def paced_simulator(diagram, live=None) -> Simulator:
+    """A Simulator of `diagram`, paced at the live view's real-time rate when there is one."""
+    simulator = Simulator(diagram)
+    if live is not None:
+        simulator.set_target_realtime_rate(live.realtime_rate)
+    return simulator
 
 
 def limit_monitor(plant, probe: ProbeModel, config: RunConfig) -> LimitMonitor | None:

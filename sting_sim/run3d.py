@@ -8,7 +8,6 @@ controllers.reference3d.PathReference3D of the planner's samples, the log by Sim
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 
 from controllers.laws3d import make_law3d
 from controllers.reference3d import PathReference3D
@@ -17,7 +16,8 @@ from planner.errors import InputError
 from planner.probe import ProbeModel
 from sting_sim.diagram import Disturbances3D, build_closed_loop_3d
 from sting_sim.plant3d import TipParams3D
-from sting_sim.run import TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size, limit_monitor
+from sting_sim.run import (TIME_MARGIN, RunConfig, actuator_model, advance, check_run_size, limit_monitor,
+                           paced_simulator)
 from sting_sim.scoring import score3d
 
 
@@ -82,20 +82,20 @@ def check_start_curvature_3d(reference: PathReference3D, probe: ProbeModel) -> N
 
 
 def simulate3d(reference: PathReference3D, probe: ProbeModel, config: RunConfig = RunConfig(),
-               disturbances: Disturbances3D = Disturbances3D(), bounds_mm=None) -> SimLog3D:
+               disturbances: Disturbances3D = Disturbances3D(), bounds_mm=None, live=None) -> SimLog3D:
     """Follow the 3-D path from its start pose (plus the registration error) with the configured
     controller (config.controller: feedforward, pi, chained), the offsets starting at the planned
     start curvature vector / k_offset (InputError if beyond what execution guarantees).
     `bounds_mm`: (lower (3), upper (3)) corners [mm] of the volume; the run stops if the tip
-    leaves it."""
+    leaves it. With `live` (a sting_sim.live.LiveView) the run streams to Meshcat, paced at its rate."""
     check_start_curvature_3d(reference, probe)
     speed = config.speed or probe.speed_mm_s
     check_run_size(reference.length, speed, config.period_s)
     duration = TIME_MARGIN * reference.length / speed
     loop = build_closed_loop_3d(reference, make_law3d(config.controller, config.omega), actuator_model(probe, speed),
                                 tip_params_3d(probe, speed, disturbances), disturbances, config.period_s, duration,
-                                bounds_mm)
-    simulator = Simulator(loop.diagram)
+                                bounds_mm, add_views=live.add_to if live is not None else None)
+    simulator = paced_simulator(loop.diagram, live)
     root = simulator.get_mutable_context()
     p0, q0 = start_pose(reference, disturbances)
     loop.plant.set_state(loop.plant.GetMyMutableContextFromRoot(root), p0, q0,
@@ -126,17 +126,18 @@ def _collect(loop, root, reason: str, wall: float, monitor=None) -> SimLog3D:
                     stopped_at=monitor.violation if monitor else None)
 
 
-def follow_path3d(path, volume, field_, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, target_p):
+def follow_path3d(path, volume, field_, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, target_p,
+                  live=None):
     """Follow a planner.path3d.CurvaturePath3D (sampled every 0.5 mm as the reference) inside the
     box of `volume`'s voxel centres and score the run against the target point target_p (3,)
     [mm] and the path's arrival tangent, with the clearance of `field_` (a ClearanceField3D).
-    Returns (reference, log, metrics). World frame of the volume (RAS mm)."""
+    Returns (reference, log, metrics). World frame of the volume (RAS mm). `live`: as simulate3d's."""
     from planner.planfile import PATH_SPACING_MM
 
     smp = path.sample(PATH_SPACING_MM)
     reference = PathReference3D(smp.s, smp.p, smp.R, smp.kappa1, smp.kappa2)
     grid = volume.grid
     corners = grid.voxel_to_world(np.array([[0.0, 0.0, 0.0], np.array(grid.shape) - 1.0]))
-    log = simulate3d(reference, probe, config, dist, (corners.min(axis=0), corners.max(axis=0)))
+    log = simulate3d(reference, probe, config, dist, (corners.min(axis=0), corners.max(axis=0)), live)
     speed = config.speed or probe.speed_mm_s
     return reference, log, score3d(log, reference, probe, target_p, smp.T[-1], speed, field_)

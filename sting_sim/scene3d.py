@@ -6,7 +6,7 @@ z Superior), which Meshcat shows as it is (Drake's Meshcat world is z-up). Meshc
 camera clips beyond 100 units and would cut a brain in mm, so the camera is replaced by one with a
 far plane of CAMERA_FAR_MM, aimed halfway between the middle of the path and the brain's centre
 from a distance at which the whole brain fits the view (camera_pose); its point lights are moved
-out likewise (_frame_camera). Meshcat's grid and axes, sized for metres, are hidden.
+out likewise (frame_camera). Meshcat's grid and axes, sized for metres, are hidden.
 """
 
 import numpy as np
@@ -131,7 +131,7 @@ def camera_pose(anatomy: Anatomy, focus_points) -> tuple[np.ndarray, np.ndarray]
     return target + FRAME_MARGIN * distance * view, target
 
 
-def _frame_camera(meshcat: Meshcat, anatomy: Anatomy, focus_points) -> None:
+def frame_camera(meshcat: Meshcat, anatomy: Anatomy, focus_points) -> None:
     camera = Meshcat.PerspectiveCamera(fov=CAMERA_FOV_DEG, near=CAMERA_NEAR_MM, far=CAMERA_FAR_MM)
     meshcat.SetCamera(camera)
     position, target = camera_pose(anatomy, focus_points)
@@ -168,7 +168,7 @@ def write_plan3d_html(path, volume: RiskVolume, candidates, selected: int | None
         meshcat.SetTriangleMesh("/selected", v, f, SELECTED_RGBA)
         focus = candidates[selected].p
     _add_markers(meshcat, start, target)
-    _frame_camera(meshcat, anatomy, focus)
+    frame_camera(meshcat, anatomy, focus)
     atomic_write_bytes(path, meshcat.StaticHtml().encode())
 
 
@@ -206,6 +206,15 @@ def _add_replans(meshcat: Meshcat, replans) -> list[float]:
     return [float(t) for t, _ in replans]
 
 
+def draw_planned_scene(meshcat: Meshcat, anatomy: Anatomy, planned) -> None:
+    """The still part of a run's scene: brain and ventricles, the planned path (N, 3) world [mm]
+    as a thin tube, start and target marked (also the live view's, sting_sim.live)."""
+    _add_anatomy(meshcat, anatomy)
+    v, f = tube(planned, PLANNED_RADIUS_MM)
+    meshcat.SetTriangleMesh("/planned", v, f, PLANNED_RGBA)
+    _add_markers(meshcat, planned[0], planned[-1])
+
+
 def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_quaternion,
                            probe_diameter_mm: float, replans=(), anatomy: Anatomy | None = None) -> None:
     """recording3d.html: brain and ventricles semi-transparent, the planned path, and the probe
@@ -220,10 +229,7 @@ def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_
     log_q = np.asarray(log_quaternion, float)
     anatomy = anatomy or anatomy_meshes(volume)
     meshcat = quiet_meshcat()
-    _add_anatomy(meshcat, anatomy)
-    v, f = tube(planned, PLANNED_RADIUS_MM)
-    meshcat.SetTriangleMesh("/planned", v, f, PLANNED_RGBA)
-    _add_markers(meshcat, planned[0], planned[-1])
+    draw_planned_scene(meshcat, anatomy, planned)
     ends = _add_trace(meshcat, log_p, probe_diameter_mm / 2)
     times = _add_replans(meshcat, replans)
     tip_length = TIP_LENGTH_DIAMETERS * probe_diameter_mm
@@ -239,5 +245,5 @@ def write_recording3d_html(path, volume: RiskVolume, planned, log_t, log_p, log_
         meshcat.SetTransform("/tip", tip_pose(log_p[k], log_q[k], tip_length), t)
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    _frame_camera(meshcat, anatomy, np.vstack([planned, log_p]))
+    frame_camera(meshcat, anatomy, np.vstack([planned, log_p]))
     atomic_write_bytes(path, meshcat.StaticHtml().encode())

@@ -88,6 +88,14 @@ def _add_fail_fast_option(p) -> None:
                         "(\"stopped_at\" in the JSON) and exit 4")
 
 
+def _add_live_view_options(p) -> None:
+    p.add_argument("--meshcat", action="store_true",
+                   help="stream the run to Drake's Meshcat server while it goes (localhost only; the URL on stderr), "
+                        "besides the saved recording")
+    p.add_argument("--realtime-rate", type=float, metavar="R",
+                   help="with --meshcat: pace the run at R times real time (default 1; 0: as fast as it runs)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sting-sim", description=(
         "Plan and simulate STING probe paths. Units: mm, rad, 1/mm; world frame: origin at the map's "
@@ -180,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "[rad] in the start frame")
     p.add_argument("--seed", type=integer, default=0, metavar="N", help="noise seed")
     _add_fail_fast_option(p)
+    _add_live_view_options(p)
     p.set_defaults(func=_deferred("simulate3d", "run_simulate3d"))
 
     p = sub.add_parser("demo3d", help="plan default3d and follow it in the 3-D closed loop",
@@ -187,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "controller in nominal tissue; writes plan3d.json, plan3d.png, plan3d.html, "
                                    "sim3d.json, tracking3d.png and recording3d.html.")
     p.add_argument("--out", type=path, default="out3d", metavar="DIR", help="output folder (default: out3d/)")
+    _add_live_view_options(p)
     p.set_defaults(func=_deferred("simulate3d", "run_demo3d"))
 
     p = sub.add_parser("simulate", help="follow a plan in a closed-loop Drake simulation",
@@ -215,12 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a replanned path branches off the current path at the tip's progress, keeping the error "
                         "integral (default), or starts at the tracked tip")
     _add_fail_fast_option(p)
+    _add_live_view_options(p)
     p.set_defaults(func=_deferred("simulate", "run_simulate"))
 
     p = sub.add_parser("demo", help="plan the default scenario and simulate it (the main job)",
                        description="Plan data/scenarios/default.toml and follow it with the chained-form "
                                    "controller: plan.json, plan.png, sim.json, tracking.png, recording.html.")
     p.add_argument("--out", type=path, default="out", metavar="DIR", help="output folder (default: out/)")
+    _add_live_view_options(p)
     p.set_defaults(func=_deferred("simulate", "run_demo"))
 
     p = sub.add_parser("montecarlo", help="robustness study: many plan-then-follow runs under uncertainty",

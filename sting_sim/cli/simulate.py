@@ -22,6 +22,7 @@ from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_seed, parse_floats
 from sting_sim.cli.notes import note_if_untrackable
 from sting_sim.diagram import Disturbances
+from sting_sim.live import LiveOptions
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
 from sting_sim.scoring import outside_design_range, score
@@ -169,6 +170,25 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
     return record
 
 
+def live_options_from_args(args) -> LiveOptions | None:
+    """--meshcat's live view and its pace (--realtime-rate: finite, >= 0, only with --meshcat), or None."""
+    rate = getattr(args, "realtime_rate", None)
+    if not getattr(args, "meshcat", False):
+        if rate is not None:
+            raise InputError("--realtime-rate paces the live view: it needs --meshcat")
+        return None
+    if rate is not None and not (math.isfinite(rate) and rate >= 0):
+        raise InputError(f"--realtime-rate must be a finite number >= 0 (0: as fast as it runs), got {rate}")
+    return LiveOptions(1.0 if rate is None else rate)
+
+
+def note_live_view(view) -> None:
+    """The live view's URL, on one stderr line."""
+    pace = "as fast as it runs" if view.realtime_rate == 0 else f"at {view.realtime_rate:g}x real time"
+    print(f"sting-sim: meshcat: {view.url} (the run streams there {pace}; the server stops when the command "
+          "ends)", file=sys.stderr, flush=True)
+
+
 def stopped_at_record(log) -> dict | None:
     """sim.json's "stopped_at": where a fail-fast run stopped (the log's last sample: t [s], sample,
     quantity, value, bound, bound_name, unit, message), or None for a run that was not stopped."""
@@ -190,11 +210,11 @@ def _candidate_lines(plan: LoadedPlan):
     return lines
 
 
-def _window(sampled_xy, log: SimLog, grid, margin_mm: float = 5.0):
+def _window(sampled_xy, log: SimLog | None, grid, margin_mm: float = 5.0):
     """(x0, x1, y0, y1) [mm] the recording frames: the whole map, the planned path and the
-    executed one (which may leave the map), with a margin."""
-    xs = np.concatenate([[0.0, grid.width_mm], sampled_xy[0], log.x])
-    ys = np.concatenate([[0.0, grid.height_mm], sampled_xy[1], log.y])
+    executed one (which may leave the map; none before the run), with a margin."""
+    xs = np.concatenate([[0.0, grid.width_mm], sampled_xy[0], log.x if log is not None else []])
+    ys = np.concatenate([[0.0, grid.height_mm], sampled_xy[1], log.y if log is not None else []])
     return xs.min() - margin_mm, xs.max() + margin_mm, ys.min() - margin_mm, ys.max() + margin_mm
 
 
@@ -215,10 +235,11 @@ class SimRun:
 
 
 def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances,
-             replanning: ReplanOptions = ReplanOptions()) -> SimRun:
+             replanning: ReplanOptions = ReplanOptions(), live: LiveOptions | None = None) -> SimRun:
     """Check the plan and its map (and that the moved target is reachable ground), simulate the
     selected path, replanning on line if asked, and score the run against the true target at
-    arrival, planned + shift (writes nothing)."""
+    arrival, planned + shift (writes nothing). With `live`, the run streams to a Meshcat server
+    started once the plan is checked (its URL on stderr)."""
     from sting_sim.replanning import make_setup, query_from_plan
 
     plan, riskmap = load_plan_and_map(plan_path)
@@ -229,8 +250,15 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
                        replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
                        dist.seed, replanning.start_from)
+    view = None
+    if live is not None:
+        from sting_sim.live import live_view_2d
+
+        view = live_view_2d(live, riskmap, field_, _candidate_lines(plan), plan.sampled_xy,
+                            _window(plan.sampled_xy, None, riskmap.grid), probe.outer_diameter_mm)
+        note_live_view(view)
     with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
-        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
+        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup, view)
     if stop.is_set():
         raise KeyboardInterrupt
     theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), plan.theta_T)
@@ -283,7 +311,7 @@ def run_simulate(args) -> int:
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
     replanning = replan_options_from_args(args)
-    run = run_plan(Path(args.plan), probe, config, dist, replanning)
+    run = run_plan(Path(args.plan), probe, config, dist, replanning, live_options_from_args(args))
     note_if_stopped(run.log)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
@@ -301,6 +329,7 @@ def run_demo(args) -> int:
 
     out = Path(args.out)
     check_output_dir(out)
+    live = live_options_from_args(args)
     plan_args = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), out=str(out), map=None,
                                 probe=None, start=None, target=None, theta_range=None, weights=None,
                                 kappa_max=None, method=None, optimizer=None, weights_figure=False)
@@ -311,7 +340,7 @@ def run_demo(args) -> int:
     config = RunConfig(controller=DEFAULT_LAW, speed=probe.speed_mm_s)
     with output_batch(out) as batch:
         names = plan_cmd.write_outputs(planned, batch, weights_figure=False)
-        run = run_plan(batch.dir / "plan.json", probe, config, Disturbances())
+        run = run_plan(batch.dir / "plan.json", probe, config, Disturbances(), live=live)
         write_sim(run, batch.dir, out / "plan.json")
     for name in names:
         print(f"wrote {out / name}")

@@ -19,9 +19,10 @@ from planner.probe import ProbeModel, load_probe
 from planner.volume import RiskVolume, load_risk_volume
 from sting_sim.cli.args import parse_floats
 from sting_sim.cli.notes import note_if_untrackable
-from sting_sim.cli.simulate import (NOT_PASSED_EXIT, check_disturbances, note_if_stopped, print_metrics,
-                                    run_config_from_args, stopped_at_record)
+from sting_sim.cli.simulate import (NOT_PASSED_EXIT, check_disturbances, live_options_from_args, note_if_stopped,
+                                    note_live_view, print_metrics, run_config_from_args, stopped_at_record)
 from sting_sim.diagram import Disturbances3D
+from sting_sim.live import LiveOptions
 from sting_sim.run import RunConfig
 from sting_sim.run3d import SimLog3D, follow_path3d
 from sting_sim.scoring import outside_design_range
@@ -94,21 +95,33 @@ class SimRun3D:
     probe: ProbeModel
     config: RunConfig
     dist: Disturbances3D
+    anatomy: object = None  # sting_sim.anatomy3d.Anatomy, when a live view built it
 
 
-def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, field_=None) -> SimRun3D:
+def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances3D, field_=None,
+               live: LiveOptions | None = None, anatomy=None) -> SimRun3D:
     """Check the plan and its volume, follow the selected path in the 3-D loop and score it against
-    the target (writes nothing). `field_`: the volume's clearance field if already built."""
+    the target (writes nothing). `field_`: the volume's clearance field if already built. With
+    `live`, the run streams to a Meshcat server started once the plan is checked (its URL on
+    stderr), drawing `anatomy` (the volume's meshes, built if not given)."""
     from planner.cspace3d import build_clearance_field_3d
 
     plan, volume = load_plan_and_volume(plan_path)
     note_if_untrackable(plan.path.curvature_bounds()[0], probe)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
+    view = None
+    if live is not None:
+        from planner.planfile import PATH_SPACING_MM
+        from sting_sim.live import live_view_3d
+
+        view = live_view_3d(live, volume, plan.path.sample(PATH_SPACING_MM).p, probe.outer_diameter_mm, anatomy)
+        note_live_view(view)
     with sigint_deferred() as stop:  # Ctrl-C is noticed when the run is over, never inside Drake
-        reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p)
+        reference, log, metrics = follow_path3d(plan.path, volume, field_, probe, config, dist, plan.target_p, view)
     if stop.is_set():
         raise KeyboardInterrupt
-    return SimRun3D(plan, volume, reference, log, metrics, probe, config, dist)
+    return SimRun3D(plan, volume, reference, log, metrics, probe, config, dist,
+                    view.anatomy if view is not None else anatomy)
 
 
 def sim3d_record(plan_name, run: SimRun3D) -> dict:
@@ -153,10 +166,10 @@ def run_simulate3d(args) -> int:
     check_output_dir(out)
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
-    run = run_plan3d(Path(args.plan), probe, config, disturbances3d_from_args(args))
+    run = run_plan3d(Path(args.plan), probe, config, disturbances3d_from_args(args), live=live_options_from_args(args))
     note_if_stopped(run.log)
     with output_batch(out) as batch:
-        write_sim3d(run, batch.dir, args.plan)
+        write_sim3d(run, batch.dir, args.plan, run.anatomy)
     print_metrics(run.metrics, out, probe, OUTPUTS)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT
 
@@ -171,6 +184,7 @@ def run_demo3d(args) -> int:
 
     out = Path(args.out)
     check_output_dir(out)
+    live = live_options_from_args(args)
     plan_args = SimpleNamespace(scenario="default3d", volume=None, probe=None, start=None, target=None,
                                 start_kappa=None, target_kappa=None, cone=None, count=None, kappa_max=None,
                                 weights=None, method=None)
@@ -184,7 +198,7 @@ def run_demo3d(args) -> int:
     anatomy = anatomy_meshes(ws.volume)
     with output_batch(out) as batch:
         names = plan3d_cmd.write_outputs(ws, result, batch, anatomy)
-        run = run_plan3d(batch.dir / "plan3d.json", probe, config, Disturbances3D(), ws.field)
+        run = run_plan3d(batch.dir / "plan3d.json", probe, config, Disturbances3D(), ws.field, live, anatomy)
         write_sim3d(run, batch.dir, out / "plan3d.json", anatomy)
     for name in names:
         print(f"wrote {out / name}")

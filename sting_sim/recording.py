@@ -95,10 +95,12 @@ def _add_cspace_outline(meshcat, field_):
 
 
 def quiet_meshcat() -> Meshcat:
-    """A Meshcat on any free port (so runs can share a machine), opened without its INFO line:
-    it only builds a scene for StaticHtml(), its server is never used."""
+    """A Meshcat on any free port (so runs can share a machine) of localhost (Meshcat's default
+    listens on every interface), opened without its INFO line: it only builds a scene for
+    StaticHtml(), its server is never used."""
     params = MeshcatParams()
     params.port = 0
+    params.host = "localhost"
     drake_log = logging.getLogger("drake")
     level = drake_log.level
     drake_log.setLevel(logging.WARNING)

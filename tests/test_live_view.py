@@ -193,3 +193,10 @@ def test_ctrl_c_during_a_live_run_is_one_line_exit_130_and_writes_nothing(plan_j
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130 and stderr.strip() == "sting-sim: interrupted", stderr
     assert stdout == "" and not out.exists()
+
+
+def test_the_recordings_meshcat_listens_on_localhost_only_too():
+    from sting_sim.recording import quiet_meshcat
+
+    meshcat = quiet_meshcat()
+    assert listening_addresses(meshcat.port()) and listening_addresses(meshcat.port()) <= LOOPBACK

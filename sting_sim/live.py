@@ -24,6 +24,8 @@ from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, Outpu
 from planner.errors import InputError
 
 HOST = "localhost"  # Meshcat's default, "*", listens on every interface
+MIN_REALTIME_RATE = 0.1  # slow motion down to a tenth: slower turns a two-minute insertion into hours
+MAX_REALTIME_RATE = 1000.0  # beyond, no run is paced any more (a 100 mm insertion at 20 mm/s lasts 5 s)
 TRAIL_PIECE = 20  # samples in each finished piece of the trail (one Meshcat line each)
 TRAIL_WIDTH_PX = 3.0
 TIP_RGBA = Rgba(1.0, 0.15, 0.15, 1)

@@ -38,6 +38,9 @@ class LimitMonitor:
     call is sample 0; a run restarted from an earlier time counts its steps afresh."""
 
     def __init__(self, probe: ProbeModel, curvature: OutputPort, offset_rate: OutputPort, stop: bool = False):
+        if curvature.size() not in (1, 2):
+            raise ValueError(f"LimitMonitor: the curvature port {curvature.get_name()!r} has {curvature.size()} "
+                             "entries; it takes kappa (1) or the body-frame vector (kappa1, kappa2)")
         self.probe, self.stop = probe, stop
         self._curvature, self._offset_rate = curvature, offset_rate
         self._rate_names = (["|offset rate|"] if offset_rate.size() == 1

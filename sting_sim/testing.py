@@ -59,15 +59,17 @@ def follow(plan, workspace=None, *, gain_error: float = 0.0, kappa_disturbance=0
     from planner.curvature_path import CurvaturePath
     from planner.path3d import CurvaturePath3D
 
-    probe = _probe(probe, workspace)
+    twin = {CurvaturePath: "riskmap", CurvaturePath3D: "volume"}.get(type(plan))
+    is_file = isinstance(plan, (str, os.PathLike))
+    if not is_file and (twin is None or not hasattr(workspace, twin)):
+        raise TypeError("follow(plan, workspace=None): a plan file, or a CurvaturePath with the Workspace or a "
+                        f"CurvaturePath3D with the Workspace3D it was planned in; got {type(plan).__name__} and "
+                        f"{type(workspace).__name__}")
+    probe = _probe(probe, None if is_file else workspace)
     config = _config(controller, omega, speed, fail_fast, probe)
-    if isinstance(plan, (str, os.PathLike)):
+    if is_file:
         return _follow_file(plan, probe, config, gain_error, kappa_disturbance, noise_mm, noise_deg, delay_s,
                             initial_error, seed)
-    if not isinstance(plan, (CurvaturePath, CurvaturePath3D)) or workspace is None:
-        raise TypeError("follow(plan, workspace=None): a plan file, or a CurvaturePath or CurvaturePath3D with "
-                        f"the Workspace or Workspace3D it was planned in; got {type(plan).__name__} and "
-                        f"{type(workspace).__name__}")
     if isinstance(plan, CurvaturePath):
         dist = _disturbances_2d(gain_error, kappa_disturbance, noise_mm, noise_deg, delay_s, initial_error, seed)
         return _ctrl_c_after(_follow_path_2d, plan, workspace, probe, config, dist)

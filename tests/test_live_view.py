@@ -140,9 +140,11 @@ def test_simulate3d_streams_its_run_too(limit_plans, tmp_path, capsys):
 @pytest.mark.parametrize("command", ["simulate", "simulate3d", "demo", "demo3d"])
 @pytest.mark.parametrize("options, words", [
     (["--realtime-rate", "2"], "--realtime-rate paces the live view: it needs --meshcat"),
-    (["--meshcat", "--realtime-rate", "-1"], "--realtime-rate must be a finite number >= 0"),
-    (["--meshcat", "--realtime-rate", "nan"], "--realtime-rate must be a finite number >= 0"),
-    (["--meshcat", "--realtime-rate", "inf"], "--realtime-rate must be a finite number >= 0"),
+    (["--meshcat", "--realtime-rate", "-1"], "--realtime-rate must be 0 (as fast as it runs) or within [0.1, 1000]"),
+    (["--meshcat", "--realtime-rate", "nan"], "--realtime-rate must be 0 (as fast as it runs) or within"),
+    (["--meshcat", "--realtime-rate", "inf"], "--realtime-rate must be 0 (as fast as it runs) or within"),
+    (["--meshcat", "--realtime-rate", "1e-300"], "times real time, got 1e-300"),
+    (["--meshcat", "--realtime-rate", "1e300"], "times real time, got 1e+300"),
     (["--meshcat", "--realtime-rate", "x"], "argument --realtime-rate: invalid float value: 'x'"),
 ])
 def test_bad_live_view_options_are_one_line_and_write_nothing(plan_json, limit_plans, tmp_path, capsys, command,

@@ -126,6 +126,14 @@ def test_a_stopping_monitor_ends_the_run_as_a_termination_and_counts_afresh_afte
     assert v.t < 60 and v.value > PROBE.kappa_max_per_mm and v.sample == round(v.t / H)
 
 
+def test_a_monitor_of_a_port_that_is_no_curvature_is_refused():
+    from pydrake.systems.primitives import ConstantVectorSource as Source
+
+    three, one = Source(np.zeros(3)), Source(np.zeros(1))
+    with pytest.raises(ValueError, match="has 3 entries; it takes kappa"):
+        LimitMonitor(PROBE, three.get_output_port(), one.get_output_port())
+
+
 def test_all_checks_runs_every_check_and_the_most_severe_decides():
     seen = []
 

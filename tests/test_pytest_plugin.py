@@ -126,8 +126,15 @@ def test_follow_checks_its_arguments_as_the_command_line_does(limit_plans, kwarg
 def test_follow_refuses_a_path_without_its_workspace_and_a_bad_plan_file(tmp_path):
     from planner.curvature_path import CurvaturePath
 
-    with pytest.raises(TypeError, match="with the Workspace or Workspace3D it was planned in"):
-        follow(CurvaturePath((10.0, 10.0, 0.0), np.zeros(4), 20.0))
+    from planner import Workspace
+
+    path = CurvaturePath((10.0, 10.0, 0.0), np.zeros(4), 20.0)
+    with pytest.raises(TypeError, match="a CurvaturePath with the Workspace or a CurvaturePath3D with the Workspace3D"):
+        follow(path)
+    with pytest.raises(TypeError, match="got CurvaturePath and str"):
+        follow(path, "default")
+    with pytest.raises(TypeError, match="got list and Workspace"):
+        follow([path], Workspace.from_scenario("default"))
     (tmp_path / "p.json").write_text('{"schema": "nonsense"}')
     with pytest.raises(InputError, match="not a sting-plan/1 plan"):
         follow(tmp_path / "p.json")

@@ -22,7 +22,7 @@ from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_seed, parse_floats
 from sting_sim.cli.notes import note_if_untrackable
 from sting_sim.diagram import Disturbances
-from sting_sim.live import LiveOptions
+from sting_sim.live import MAX_REALTIME_RATE, MIN_REALTIME_RATE, LiveOptions
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, simulate
 from sting_sim.scoring import outside_design_range, score
@@ -171,14 +171,16 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
 
 
 def live_options_from_args(args) -> LiveOptions | None:
-    """--meshcat's live view and its pace (--realtime-rate: finite, >= 0, only with --meshcat), or None."""
+    """--meshcat's live view and its pace (--realtime-rate, only with --meshcat: 0 or within
+    sting_sim.live's [MIN_REALTIME_RATE, MAX_REALTIME_RATE]), or None."""
     rate = getattr(args, "realtime_rate", None)
     if not getattr(args, "meshcat", False):
         if rate is not None:
             raise InputError("--realtime-rate paces the live view: it needs --meshcat")
         return None
-    if rate is not None and not (math.isfinite(rate) and rate >= 0):
-        raise InputError(f"--realtime-rate must be a finite number >= 0 (0: as fast as it runs), got {rate}")
+    if rate is not None and not (rate == 0 or MIN_REALTIME_RATE <= rate <= MAX_REALTIME_RATE):
+        raise InputError(f"--realtime-rate must be 0 (as fast as it runs) or within [{MIN_REALTIME_RATE:g}, "
+                         f"{MAX_REALTIME_RATE:g}] times real time, got {rate}")
     return LiveOptions(1.0 if rate is None else rate)
 
 
@@ -312,9 +314,9 @@ def run_simulate(args) -> int:
     dist = disturbances_from_args(args)
     replanning = replan_options_from_args(args)
     run = run_plan(Path(args.plan), probe, config, dist, replanning, live_options_from_args(args))
-    note_if_stopped(run.log)
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
+    note_if_stopped(run.log)
     print_metrics(run.metrics, out, probe)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT
 

@@ -167,9 +167,9 @@ def run_simulate3d(args) -> int:
     probe = load_probe(args.probe or DEFAULT_PROBE)
     config = run_config_from_args(args, probe)
     run = run_plan3d(Path(args.plan), probe, config, disturbances3d_from_args(args), live=live_options_from_args(args))
-    note_if_stopped(run.log)
     with output_batch(out) as batch:
         write_sim3d(run, batch.dir, args.plan, run.anatomy)
+    note_if_stopped(run.log)
     print_metrics(run.metrics, out, probe, OUTPUTS)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT
 

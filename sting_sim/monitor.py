@@ -22,7 +22,7 @@ import numpy as np
 from pydrake.systems.framework import Context, EventStatus, OutputPort
 
 from planner.probe import ProbeModel
-from sting_sim.bounds import Violation, curvature_magnitude, first_violation
+from sting_sim.bounds import Violation, curvature_magnitude, first_violation, kappa_beyond, rate_beyond
 
 Check = Callable[[Context], EventStatus | None]
 
@@ -60,10 +60,10 @@ class LimitMonitor:
         self._step, self._last_t = self._step + 1, t
         kappa = curvature_magnitude(self._eval(self._curvature, root_context))
         rates = np.abs(self._eval(self._offset_rate, root_context))
+        if not (kappa_beyond(kappa, self.probe) or rate_beyond(rates, self.probe).any()):
+            return EventStatus.DidNothing()
         found = first_violation([t], [kappa], {name: rates[i:i + 1] for i, name in enumerate(self._rate_names)},
                                 self.probe, self._step)
-        if found is None:
-            return EventStatus.DidNothing()
         self.violation = found
         message = f"stopped beyond the probe's limits: {found.message}"
         # None, not the system: as for the controllers' terminations (a Python system crashes it)

@@ -3,6 +3,7 @@ sim.json ("sting-sim/1"), tracking.png and recording.html. Exit 0 when the run p
 ran but did not pass, 2 on bad input."""
 
 import math
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from planner.riskmap import RiskMap, load_riskmap
 from sting_sim.cli.args import check_replanning, check_seed, idle_imaging_options, parse_floats
 from sting_sim.cli.notes import note_if_untrackable, note_planning_bound
 from sting_sim.diagram import Disturbances
+from sting_sim.live import MAX_REALTIME_RATE, MIN_REALTIME_RATE, LiveOptions
 from planner.bundled import DEFAULT_PROBE
 from sting_sim.run import RunConfig, SimLog, check_speed, simulate
 from sting_sim.scoring import outside_design_range, score
@@ -123,7 +125,8 @@ def run_config_from_args(args, probe: ProbeModel) -> RunConfig:
     check_speed(speed, RunConfig.period_s)
     if args.omega is not None and not MIN_OMEGA <= args.omega <= MAX_OMEGA:
         raise InputError(f"--omega must be a bandwidth in [{MIN_OMEGA:g}, {MAX_OMEGA:g}] rad/mm, got {args.omega}")
-    return RunConfig(controller=args.controller, omega=args.omega, speed=speed)
+    return RunConfig(controller=args.controller, omega=args.omega, speed=speed,
+                     fail_fast=getattr(args, "fail_fast", False))
 
 
 def load_plan_and_map(plan_path):
@@ -171,7 +174,9 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
             "period_s": config.period_s, "disturbances": asdict(dist), "seed": dist.seed,
             "outside_design_range": outside_design_range(dist.gain_error, dist.kappa_disturbance, probe),
             "probe": probe.name, "wall_time_s": log.wall_s, "replanning": asdict(replanning),
+            "fail_fast": config.fail_fast,
         },
+        "stopped_at": stopped_at_record(log),
         "target": {"planned": list(plan.target),
                    "true": [plan.target[0] + replanning.shift_mm[0], plan.target[1] + replanning.shift_mm[1]],
                    "motion": "linear in insertion depth: planned at entry, planned + shift at the planned length"},
@@ -182,6 +187,40 @@ def sim_record(plan_path, plan: LoadedPlan, log: SimLog, metrics: dict, probe: P
     return record
 
 
+def live_options_from_args(args) -> LiveOptions | None:
+    """--meshcat's live view and its pace (--realtime-rate, only with --meshcat: 0 or within
+    sting_sim.live's [MIN_REALTIME_RATE, MAX_REALTIME_RATE]), or None."""
+    rate = getattr(args, "realtime_rate", None)
+    if not getattr(args, "meshcat", False):
+        if rate is not None:
+            raise InputError("--realtime-rate paces the live view: it needs --meshcat")
+        return None
+    if rate is not None and not (rate == 0 or MIN_REALTIME_RATE <= rate <= MAX_REALTIME_RATE):
+        raise InputError(f"--realtime-rate must be 0 (as fast as it runs) or within [{MIN_REALTIME_RATE:g}, "
+                         f"{MAX_REALTIME_RATE:g}] times real time, got {rate}")
+    return LiveOptions(1.0 if rate is None else rate)
+
+
+def note_live_view(view) -> None:
+    """The live view's URL, on one stderr line."""
+    pace = "as fast as it runs" if view.realtime_rate == 0 else f"at {view.realtime_rate:g}x real time"
+    print(f"sting-sim: meshcat: {view.url} (the run streams there {pace}; the server stops when the command "
+          "ends)", file=sys.stderr, flush=True)
+
+
+def stopped_at_record(log) -> dict | None:
+    """sim.json's "stopped_at": where a fail-fast run stopped (the log's last sample: t [s], sample,
+    quantity, value, bound, bound_name, unit, message), or None for a run that was not stopped."""
+    return None if log.stopped_at is None else log.stopped_at.as_dict()
+
+
+def note_if_stopped(log) -> None:
+    """One stderr line when a fail-fast run stopped beyond the probe's limits."""
+    if log.stopped_at is not None:
+        print(f"sting-sim: fail-fast: {log.stopped_at.message}; the run stopped there (outputs up to it, "
+              f"\"stopped_at\" in the run's JSON)", file=sys.stderr)
+
+
 def _candidate_lines(plan: LoadedPlan):
     lines = []
     for status, path in plan.candidates:
@@ -190,11 +229,11 @@ def _candidate_lines(plan: LoadedPlan):
     return lines
 
 
-def _window(sampled_xy, log: SimLog, grid, margin_mm: float = 5.0):
+def _window(sampled_xy, log: SimLog | None, grid, margin_mm: float = 5.0):
     """(x0, x1, y0, y1) [mm] the recording frames: the whole map, the planned path and the
-    executed one (which may leave the map), with a margin."""
-    xs = np.concatenate([[0.0, grid.width_mm], sampled_xy[0], log.x])
-    ys = np.concatenate([[0.0, grid.height_mm], sampled_xy[1], log.y])
+    executed one (which may leave the map; none before the run), with a margin."""
+    xs = np.concatenate([[0.0, grid.width_mm], sampled_xy[0], log.x if log is not None else []])
+    ys = np.concatenate([[0.0, grid.height_mm], sampled_xy[1], log.y if log is not None else []])
     return xs.min() - margin_mm, xs.max() + margin_mm, ys.min() - margin_mm, ys.max() + margin_mm
 
 
@@ -215,10 +254,11 @@ class SimRun:
 
 
 def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances,
-             replanning: ReplanOptions = ReplanOptions()) -> SimRun:
+             replanning: ReplanOptions = ReplanOptions(), live: LiveOptions | None = None) -> SimRun:
     """Check the plan and its map (and that the moved target is reachable ground), simulate the
     selected path, replanning on line if asked, and score the run against the true target at
-    arrival, planned + shift (writes nothing)."""
+    arrival, planned + shift (writes nothing). With `live`, the run streams to a Meshcat server
+    started once the plan is checked (its URL on stderr)."""
     from sting_sim.replanning import make_setup, query_from_plan
 
     plan, riskmap = load_plan_and_map(plan_path)
@@ -230,8 +270,15 @@ def run_plan(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbances
     setup = make_setup(query_from_plan(plan.record, plan.theta_T), riskmap, field_, probe, plan.path, plan.theta_T,
                        replanning.shift_mm, replanning.every_mm, replanning.observe_every_mm, replanning.sigma_mm,
                        dist.seed, replanning.start_from)
+    view = None
+    if live is not None:
+        from sting_sim.live import live_view_2d
+
+        view = live_view_2d(live, riskmap, field_, _candidate_lines(plan), plan.sampled_xy,
+                            _window(plan.sampled_xy, None, riskmap.grid), probe.outer_diameter_mm)
+        note_live_view(view)
     with sigint_deferred() as stop:  # Ctrl-C ends the run at its next step (run.advance), never inside Drake
-        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup)
+        log = simulate(plan.path, probe, riskmap.grid, config, dist, reference, setup, view)
     if stop.is_set():
         raise KeyboardInterrupt
     theta_T = next((r["theta_T"] for r in reversed(log.replans) if r["status"] == "replanned"), plan.theta_T)
@@ -284,9 +331,10 @@ def run_simulate(args) -> int:
     config = run_config_from_args(args, probe)
     dist = disturbances_from_args(args)
     replanning = replan_options_from_args(args, config)
-    run = run_plan(Path(args.plan), probe, config, dist, replanning)
+    run = run_plan(Path(args.plan), probe, config, dist, replanning, live_options_from_args(args))
     with output_batch(out) as batch:
         write_sim(run, batch.dir, args.plan)
+    note_if_stopped(run.log)
     print_metrics(run.metrics, out, probe)
     return 0 if run.metrics["passed"] else NOT_PASSED_EXIT
 
@@ -301,6 +349,7 @@ def run_demo(args) -> int:
 
     out = Path(args.out)
     check_output_dir(out)
+    live = live_options_from_args(args)
     plan_args = SimpleNamespace(scenario=str(DEFAULT_SCENARIO), out=str(out), map=None,
                                 probe=None, start=None, target=None, theta_range=None, weights=None,
                                 kappa_max=None, method=None, optimizer=None, weights_figure=False)
@@ -311,7 +360,7 @@ def run_demo(args) -> int:
     config = RunConfig(controller=DEFAULT_LAW, speed=probe.speed_mm_s)
     with output_batch(out) as batch:
         names = plan_cmd.write_outputs(planned, batch, weights_figure=False)
-        run = run_plan(batch.dir / "plan.json", probe, config, Disturbances())
+        run = run_plan(batch.dir / "plan.json", probe, config, Disturbances(), live=live)
         write_sim(run, batch.dir, out / "plan.json")
     for name in names:
         print(f"wrote {out / name}")

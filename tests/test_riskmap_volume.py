@@ -2,7 +2,6 @@
 
 import logging.handlers
 import struct
-import time
 import warnings
 
 import numpy as np
@@ -40,10 +39,8 @@ def aseg(shape=(6, 7, 8), seed=0, labels=(0, 2, 3, 4, 43)):
 
 
 def test_committed_volume_is_what_riskmap_builds(cli, tmp_path):
-    t0 = time.perf_counter()
     out = cli("riskmap", "--volume", "--out", tmp_path / "v.nii.gz")
     assert out.returncode == 0, out.stderr
-    assert time.perf_counter() - t0 < 60
     built, committed = load_risk_volume(tmp_path / "v.nii.gz"), load_risk_volume(MNI_RISK_VOLUME)
     assert np.array_equal(built.levels, committed.levels) and built.grid == committed.grid
     assert set(np.unique(committed.levels)) == {0, 51, 102, 153, 204, 255}

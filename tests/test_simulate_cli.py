@@ -2,6 +2,7 @@
 
 import json
 import subprocess
+import sys
 from types import SimpleNamespace
 
 import cv2
@@ -150,5 +151,5 @@ def test_changed_map_is_refused(cli, demo, tmp_path):
 
 def test_simulate_does_not_import_drake_for_planning_commands():
     code = "import sys, sting_sim.cli, sting_sim.cli.plan, sting_sim.cli.spiral, sting_sim.cli.montecarlo; print('pydrake' in sys.modules)"
-    out = subprocess.run(["python3", "-c", code], capture_output=True, text=True, cwd=ROOT)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert out.stdout.strip() == "False"

@@ -69,7 +69,8 @@ def spreads_from(table: dict, overrides: dict, where: str) -> Spreads:
     for key, limit, unit in (("delay_s", MAX_DELAY_S, "s"), ("noise_mm", MAX_NOISE_MM, "mm"),
                              ("noise_deg", MAX_NOISE_DEG, "deg"),
                              ("kappa_disturbance_std", MAX_KAPPA_DISTURBANCE, "/mm"),
-                             ("gain_error_std", MAX_GAIN_ERROR_STD, ""), ("target_shift_mm", MAX_TARGET_SHIFT_MM, "mm")):
+                             ("gain_error_std", MAX_GAIN_ERROR_STD, ""),
+                             ("target_shift_mm", MAX_TARGET_SHIFT_MM, "mm")):
         check_at_most(f"montecarlo.{key}", values.get(key, 0.0), limit, unit)
     check_registration(values.get("registration_mm", 0.0), math.radians(values.get("registration_deg", 0.0)),
                        ("montecarlo.registration_mm", "montecarlo.registration_deg"))

@@ -225,7 +225,8 @@ def test_imaging_or_replanning_finer_than_a_controller_period_is_refused(small_p
     (["--target-sigma", "1e300"], "--target-sigma 1e+300 mm is beyond the limit of 10 mm"),
 ])
 def test_a_study_refuses_imaging_finer_than_a_controller_period(tmp_path, capsys, args, words):
-    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, "--quiet", *args, "--out", tmp_path / "o")
+    line = cli_error(capsys, "montecarlo", "--scenario", SCENARIO, "--runs", 2, "--quiet", *args,
+                     "--out", tmp_path / "o")
     assert words in line and not (tmp_path / "o").exists()
 
 
@@ -399,7 +400,8 @@ def _colliding_index(plan):
     (["start", "theta"], 1e300, "start.theta must be a heading within"),
     (["constraints", "kappa_max"], 1e300, "constraints.kappa_max must be positive, at most 1,"),
     (["constraints", "clearance_mm"], 1e300, "constraints.clearance_mm must be positive, at most 30"),
-    (["candidates", "selected", "coeffs", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+ /mm > 0.0065 /mm .exact, from its coefficients"),
+    (["candidates", "selected", "coeffs", -1], 1e10,
+     "bends beyond the plan's constraints: max .kappa. \\S+ /mm > 0.0065 /mm .exact, from its coefficients"),
     (["candidates", "selected", "coeffs", -1], 1e300, "coeffs must be a polynomial whose curvature is finite"),
     (["target", "x"], 121.01, "ends 0.01 mm from the recorded target .more than 0.001 mm."),
     (["candidates", "selected", "coeffs", 0], 1e-3, "starts with curvature .0.001. /mm, not the recorded start's"),

@@ -74,8 +74,8 @@ def test_the_running_fit_of_many_images_is_the_batch_regression_over_them():
     from planner.replan import ShiftFit
 
     rng = np.random.default_rng(4)
-    obs = np.column_stack([np.arange(0.0, 80.0, 0.05), 1.0 + 0.02 * np.arange(0.0, 80.0, 0.05) + rng.normal(0, 0.3, 1600),
-                           2.0 + rng.normal(0, 0.3, 1600)])
+    d = np.arange(0.0, 80.0, 0.05)  # an image every 0.05 mm: 1600
+    obs = np.column_stack([d, 1.0 + 0.02 * d + rng.normal(0, 0.3, len(d)), 2.0 + rng.normal(0, 0.3, len(d))])
     fit = ShiftFit((1.0, 2.0))
     for d, x, y in obs:
         fit = fit.add(d, (x, y))

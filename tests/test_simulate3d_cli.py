@@ -174,9 +174,9 @@ def _edited_plan3d(demo, tmp_path, path, value):
     (["candidates", "selected", "coeffs2"], [0.0], "coeffs2 must be a list of 8 numbers"),
     (["candidates", "selected", "coeffs1", 2], "x", "coeffs1 must be a finite number"),
     (["candidates", "selected", "length"], 1e6, "the path length limit"),
-    (["candidates", "selected", "coeffs1", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+e\\+23 /mm"),
-    (["candidates", "selected", "coeffs2", -1], 1e300, "bends beyond the plan's constraints: max .kappa. (inf|nan) /mm"),
-    (["candidates", "selected", "coeffs1", 0], 1e-3, "starts with curvature .0.001, 0.0. /mm, not the recorded start's"),
+    (["candidates", "selected", "coeffs1", -1], 1e10, "bends beyond the plan's constraints: max .kappa. \\S+e\\+23"),
+    (["candidates", "selected", "coeffs2", -1], 1e300, "bends beyond the plan's constraints: max .kappa. (inf|nan)"),
+    (["candidates", "selected", "coeffs1", 0], 1e-3, "starts with curvature .0.001, 0.0. /mm, not the recorded"),
     (["target", "p", 0], lambda x: x + 0.01, "ends 0.01 mm from the recorded target"),
 ])
 def test_every_field_of_a_hand_edited_plan3d_is_checked_in_one_line(demo, tmp_path, path, value, words):

@@ -87,7 +87,8 @@ def replan_options_from_args(args, config: RunConfig) -> ReplanOptions:
     shift = (0.0, 0.0) if args.target_shift is None else parse_floats(args.target_shift, 2, "--target-shift")
     default = ReplanOptions()
     options = ReplanOptions(shift, args.replan_every, _given(args, "observe_every", default.observe_every_mm),
-                            _given(args, "target_sigma", default.sigma_mm), _given(args, "replan_start", default.start_from))
+                            _given(args, "target_sigma", default.sigma_mm),
+                            _given(args, "replan_start", default.start_from))
     check_replanning([options.every_mm], options.observe_every_mm, options.sigma_mm, config.speed, config.period_s)
     idle = idle_imaging_options(args, options.every_mm != 0)
     if idle:

@@ -62,7 +62,8 @@ def check_scale(start, goal, where: str = "") -> None:
     if max(abs(start[2]), abs(goal[2])) > MAX_ANGLE_RAD:
         raise InputError(f"{where}headings must lie within +-{MAX_ANGLE_RAD:g} rad (the limit)")
     if max(abs(start[3]), abs(goal[3])) > MAX_PROBE_KAPPA_PER_MM:
-        raise InputError(f"{where}curvatures must lie within +-{MAX_PROBE_KAPPA_PER_MM:g} /mm (the limit: a 1 mm radius)")
+        raise InputError(f"{where}curvatures must lie within +-{MAX_PROBE_KAPPA_PER_MM:g} /mm (the limit: a 1 mm "
+                         f"radius)")
 
 
 def run_single(start, goal, as_json: bool) -> int:

@@ -36,10 +36,9 @@ MAX_CLEARANCE_PX = 128
 # Planned path length [mm]: a brain is ~ 200 mm across; a path of 2 m is not a path into it.
 MAX_PATH_LENGTH_MM = 2000.0
 MAX_PATH_COEFFS = 10  # kappa(s) polynomials of order <= 9 (the planner's max_order)
-# A plan.json read back: every candidate is sampled at 1 mm for the recording, and the selected
-# path comes sampled at 0.5 mm (4001 samples at the length limit).
+# A plan.json read back: every candidate is sampled at 1 mm for the recording (2001 samples at the
+# length limit), and the selected one at 0.5 mm.
 MAX_PLAN_CANDIDATES = 10_000
-MAX_PATH_SAMPLES = 100_000
 
 # A closed-loop run: at most this many controller periods (200 000 x 0.05 s = 2.8 h of insertion,
 # about a minute of wall time and 30 MB of log), which bounds speed from below: speed >=

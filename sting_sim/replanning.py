@@ -3,19 +3,19 @@
 On the controller periods an image or a scheduled replan is due (`Replanner.due`; on the others
 it leaves its state as it is) it takes the intra-operative target observations (planner.replan.
 TargetImaging, observing the moving target planner.replan.TargetMotion), predicts where the
-target will be when the tip arrives (planner.replan.predict_target, from a ShiftFit of them), asks planner.replan.
-replan_reason whether to replan, and if so plans with planner.replan.replan from the current
-path's state at the tip's smoothed progress (start_from "reference", the default) or from the
-tracked tip (its pose smoothed over the last samples, kappa = k_offset x encoder offset). What
-needs every sample comes from the tracking controller's "history" (controllers.systems.
-read_history): the Frenet errors of the last tracker samples on the current path, and the tissue
-fit (controllers.tissue_gain.TissueFit: the measured heading against the integrated nominal
-curvature), whose reach bounds each replan's curvature, and where it finds the tissue stiffer
-than the design range the reference asks the governor for a tighter clip (VersionedReference.
-gain_uncertainty; the governor never loosens its clip with it). Its abstract state holds the
-current path, its reference and version number, the latest target estimate, the next scheduled
-depth and the records of every replan; the "reference" output feeds the tracking controller
-(controllers.systems), which restarts its progress on a new version.
+target will be when the tip arrives (planner.replan.predict_target, from the running sums of a
+planner.replan.ShiftFit), asks planner.replan.replan_reason whether to replan, and if so plans
+with planner.replan.replan from the current path's state at the tip's smoothed progress
+(start_from "reference", the default) or from the tracked tip (its pose smoothed over the last
+samples, kappa = k_offset x encoder offset). What needs every sample comes from the tracking
+controller's "history" (controllers.systems.read_history): the Frenet errors of the last tracker
+samples on the current path, and the tissue fit (controllers.tissue_gain.TissueFit: the measured
+heading against the integrated nominal curvature), whose reach bounds each replan's curvature,
+and where it finds the tissue stiffer than the design range the reference asks the governor for a
+tighter clip (VersionedReference.gain_uncertainty; the governor never loosens its clip with it).
+Its abstract state holds the current path, its reference and version number, the latest target
+estimate, the next scheduled depth and the records of every replan; the "reference" output feeds
+the tracking controller (controllers.systems), which restarts its progress on a new version.
 
 Timing: the replanner's unrestricted update at t_k runs before the controller's discrete update
 at t_k (Drake applies unrestricted updates first), and both read the same pose sample, so a new

@@ -99,8 +99,8 @@ MAX_BATCH_CANDIDATES = 200_000
 # (at 1e17 rad one ulp is 16 rad) and a "heading" is a unit mistake or garbage.
 MAX_ANGLE_RAD = 100.0
 
-# spiral postures [mm]: within a kilometre of the origin, so that S^4 and x + dx stay well inside
-# a float's range and precision.
+# spiral postures and a plan file's start and target [mm]: within a kilometre of the origin, so
+# that S^4 and x + dx stay well inside a float's range and precision.
 MAX_COORDINATE_MM = 1e6
 
 # spiral --batch: entries in one file (each solve takes ~0.1 ms batched).

@@ -18,8 +18,8 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.io import check_weights, finite_float, read_json, short_repr
-from planner.limits import (MAX_ANGLE_RAD, MAX_CONTROL_ERROR_MM, MAX_PATH_COEFFS, MAX_PATH_LENGTH_MM,
-                            MAX_PLAN_CANDIDATES, MAX_PROBE_DIAMETER_MM, MAX_PROBE_KAPPA_PER_MM)
+from planner.limits import (MAX_ANGLE_RAD, MAX_CONTROL_ERROR_MM, MAX_COORDINATE_MM, MAX_PATH_COEFFS,
+                            MAX_PATH_LENGTH_MM, MAX_PLAN_CANDIDATES, MAX_PROBE_DIAMETER_MM, MAX_PROBE_KAPPA_PER_MM)
 from planner.names import FEASIBLE, STATUSES
 
 PATH_SPACING_MM = 0.5  # the selected path is written sampled every <= this
@@ -89,6 +89,13 @@ class Fields:
             count = f"{sizes[0]}" if sizes[0] == sizes[1] else f"{sizes[0]} to {sizes[1]}"
             raise self.bad(where, f"a list of {count} numbers", value)
         return np.array([self.number(v, where) for v in value], float)
+
+    def coordinates(self, values, where: str):
+        """Positions [mm] (already finite numbers) within MAX_COORDINATE_MM of the origin (a
+        brain is 0.2 m across; 1e300 overflows the path's end error)."""
+        if not all(abs(v) <= MAX_COORDINATE_MM for v in values):
+            raise self.bad(where, f"within {MAX_COORDINATE_MM:g} mm of the origin", list(values))
+        return values
 
     def angle(self, value, where: str) -> float:
         """A heading [rad] within MAX_ANGLE_RAD (beyond it sin and cos lose their precision)."""

@@ -398,6 +398,7 @@ def _colliding_index(plan):
     (["optimizer"], None, "optimizer must be one of batched, slsqp"),
     (["frame"], float("nan"), "frame must be a string"),  # sim.json copies it
     (["start", "theta"], 1e300, "start.theta must be a heading within"),
+    (["start", "x"], 1e300, "start .x, y. must be within 1e.06 mm of the origin"),
     (["constraints", "kappa_max"], 1e300, "constraints.kappa_max must be positive, at most 1,"),
     (["constraints", "clearance_mm"], 1e300, "constraints.clearance_mm must be positive, at most 30"),
     (["candidates", "selected", "coeffs", -1], 1e10,

@@ -156,6 +156,7 @@ def _edited_plan3d(demo, tmp_path, path, value):
     (["start"], None, "'start' must be an object"),
     (["start", "p"], [1.0, 2.0], "start.p must be a list of 3 numbers"),
     (["start", "p", 0], "1", "start.p must be a finite number"),
+    (["target", "p", 1], 1e300, "target.p must be within 1e.06 mm of the origin"),  # its end error overflowed
     (["start", "R"], [[1.0, 0.0, 0.0]], "start.R must be 3 rows of 3 numbers"),
     (["start", "R", 0, 0], 2.0, "start.R: start frame R0 must be orthonormal"),
     (["start", "kappa"], "x", "start.kappa must be a list of 2 numbers"),

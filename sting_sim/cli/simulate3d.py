@@ -106,7 +106,7 @@ def run_plan3d(plan_path, probe: ProbeModel, config: RunConfig, dist: Disturbanc
 
     plan, volume = load_plan_and_volume(plan_path)
     check_plan_within_probe(plan_path, plan, probe)
-    note_if_untrackable(plan.path.curvature_bounds()[0], probe)
+    note_if_untrackable(plan.peak_kappa, probe)
     field_ = field_ or build_clearance_field_3d(volume, probe.clearance_mm)
     view = None
     if live is not None:
